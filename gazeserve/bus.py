@@ -1,0 +1,482 @@
+"""The typed bus: gazeserve messages over a real zenoh session, handed into asyncio safely.
+
+zenoh-python calls back on its own threads and has no asyncio API. A subscription's callback here
+only appends the raw payload to a bounded deque and, when a consumer is waiting, schedules one
+wake-up on the loop; decoding and validation happen on the loop when the consumer reads. While the
+consumer is busy no wake-ups are scheduled at all, so a burst costs one ``call_soon_threadsafe``
+rather than one per sample. Nothing slow runs on a zenoh thread, and a callback never blocks.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import logging
+import threading
+import time
+from collections.abc import Awaitable, Callable
+from typing import Any, Generic, TypeVar
+
+import msgpack
+import zenoh
+
+from gazeserve.messages import Event, Message
+from gazeserve.topics import Overflow, Topic
+from gazeserve.wire import DecodeError, decode, encode, encoding_for
+from gazeserve.zenoh_config import ZenohSettings, build_zenoh_config
+
+M = TypeVar("M", bound=Message)
+log = logging.getLogger("gazeserve.bus")
+
+QueryHandler = Callable[[dict[str, Any]], Awaitable[dict[str, Any]]]
+
+
+class Subscription(Generic[M]):
+    """A bounded queue of messages of one topic, filled from zenoh and read from asyncio.
+
+    Read with ``await sub.recv()`` or ``async for msg in sub``. ``deadline_s`` (ROS 2 QoS
+    *deadline*): when the gap since the last arrival exceeds it, ``deadline_missed`` is counted, the
+    ``on_deadline_missed`` callbacks run and an ``Event`` is published — once per elapsed deadline
+    period. ``budget_s`` (processing budget): the time between handing out a message and the next
+    read is the handler's processing time; longer counts as an overrun.
+
+    Counters: ``received``, ``dropped`` (overflow), ``malformed`` (failed decoding),
+    ``deadline_missed``, ``budget_overruns``.
+    """
+
+    def __init__(
+        self,
+        bus: Bus,
+        topic: Topic[M],
+        *,
+        maxsize: int,
+        deadline_s: float | None,
+        budget_s: float | None,
+        owner: str,
+    ) -> None:
+        self.bus = bus
+        self.topic = topic
+        self.owner = owner
+        self.maxsize = maxsize
+        self.policy = topic.policy
+        self.deadline_s = deadline_s
+        self.budget_s = budget_s
+        maxlen = maxsize if self.policy is Overflow.DROP_OLDEST else None
+        self._inbox: collections.deque[tuple[str, bytes]] = collections.deque(maxlen=maxlen)
+        self._loop = bus.loop
+        self._waiter: asyncio.Future[None] | None = None
+        self._wake_scheduled = False
+        self._handed_at: float | None = None
+        self._warn_at = maxsize * 2
+        self._closed = False
+        self.created_at = time.monotonic()
+        self.last_rx: float | None = None
+        self.latest: M | None = None
+        self.latest_key: str | None = None
+        self.received = 0
+        self.dropped = 0
+        self.malformed = 0
+        self.deadline_missed = 0
+        self.budget_overruns = 0
+        self._deadline_fired_at: float | None = None
+        self._deadline_callbacks: list[Callable[[Subscription[M]], None]] = []
+        self._zsub: Any = None
+
+    # --- zenoh thread side -------------------------------------------------------------------
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        if self._closed:
+            return
+        item = (str(sample.key_expr), sample.payload.to_bytes())
+        inbox = self._inbox
+        if inbox.maxlen is not None and len(inbox) >= inbox.maxlen:
+            self.dropped += 1
+        inbox.append(item)
+        self.received += 1
+        self.last_rx = time.monotonic()
+        if self._waiter is not None and not self._wake_scheduled:
+            self._wake_scheduled = True
+            try:
+                self._loop.call_soon_threadsafe(self._wake)
+            except RuntimeError:  # loop closed during shutdown
+                pass
+
+    # --- loop side -----------------------------------------------------------------------------
+    def _wake(self) -> None:
+        self._wake_scheduled = False
+        w = self._waiter
+        if w is not None and not w.done():
+            w.set_result(None)
+
+    def _account_budget(self) -> None:
+        if self._handed_at is not None and self.budget_s is not None:
+            spent = time.monotonic() - self._handed_at
+            if spent > self.budget_s:
+                self.budget_overruns += 1
+                self.bus.emit_event(
+                    self.owner,
+                    "budget_overrun",
+                    f"handling {self.topic.key} took {spent * 1e3:.2f} ms, budget {self.budget_s * 1e3:.2f} ms",
+                    {"key": self.topic.key, "spent_s": spent, "budget_s": self.budget_s},
+                )
+        self._handed_at = None
+
+    def _pop_valid(self) -> M | None:
+        inbox = self._inbox
+        if self.policy is Overflow.KEEP_ALL and len(inbox) > self._warn_at:
+            log.warning("%s: %d messages queued on %s (never dropped)", self.owner, len(inbox), self.topic.key)
+            self._warn_at *= 2
+        while inbox:
+            key, payload = inbox.popleft()
+            try:
+                msg = decode(payload, self.topic.type)
+            except DecodeError as e:
+                self.malformed += 1
+                self.bus.count_malformed(key, str(e), self.owner)
+                continue
+            self.latest = msg
+            self.latest_key = key
+            return msg
+        return None
+
+    def get_nowait(self) -> M | None:
+        """The next queued valid message, or None when none is queued."""
+        self._account_budget()
+        msg = self._pop_valid()
+        if msg is not None and self.budget_s is not None:
+            self._handed_at = time.monotonic()
+        return msg
+
+    def drain_nowait(self) -> list[M]:
+        """All valid messages queued now, oldest first."""
+        self._account_budget()
+        out: list[M] = []
+        while (m := self._pop_valid()) is not None:
+            out.append(m)
+        return out
+
+    async def recv(self, timeout: float | None = None) -> M:
+        """Wait for the next valid message; raise ``TimeoutError`` after ``timeout`` seconds."""
+        self._account_budget()
+        if timeout is None:
+            msg = await self._recv()
+        else:
+            async with asyncio.timeout(timeout):
+                msg = await self._recv()
+        if self.budget_s is not None:
+            self._handed_at = time.monotonic()
+        self.bus.beat(self.owner)
+        return msg
+
+    async def _recv(self) -> M:
+        while True:
+            msg = self._pop_valid()
+            if msg is not None:
+                return msg
+            if self._closed:
+                raise asyncio.CancelledError("subscription closed")
+            fut = self._loop.create_future()
+            self._waiter = fut
+            try:
+                if self._inbox:  # a sample slipped in between the check and the waiter
+                    continue
+                await fut
+            finally:
+                self._waiter = None
+
+    def __aiter__(self) -> Subscription[M]:
+        return self
+
+    async def __anext__(self) -> M:
+        return await self.recv()
+
+    # --- deadline ------------------------------------------------------------------------------
+    def age(self, now: float | None = None) -> float:
+        """Seconds since the last arrival (since creation when nothing arrived yet)."""
+        now = time.monotonic() if now is None else now
+        return now - (self.last_rx if self.last_rx is not None else self.created_at)
+
+    def is_stale(self, now: float | None = None) -> bool:
+        """True when a deadline is set and the last arrival is older than it."""
+        return self.deadline_s is not None and self.age(now) > self.deadline_s
+
+    def on_deadline_missed(self, callback: Callable[[Subscription[M]], None]) -> None:
+        """Call ``callback(sub)`` on the loop each time the deadline is missed."""
+        self._deadline_callbacks.append(callback)
+
+    def _check_deadline(self, now: float) -> None:
+        if self.deadline_s is None:
+            return
+        ref = self.last_rx if self.last_rx is not None else self.created_at
+        if self._deadline_fired_at is not None and self._deadline_fired_at > ref:
+            ref = self._deadline_fired_at
+        gap = now - ref
+        if gap <= self.deadline_s:
+            return
+        self._deadline_fired_at = now
+        self.deadline_missed += 1
+        age = self.age(now)
+        self.bus.emit_event(
+            self.owner,
+            "deadline_missed",
+            f"no {self.topic.key} for {age * 1e3:.0f} ms (deadline {self.deadline_s * 1e3:.0f} ms)",
+            {"key": self.topic.key, "age_s": age, "deadline_s": self.deadline_s},
+        )
+        for cb in list(self._deadline_callbacks):
+            try:
+                cb(self)
+            except Exception:
+                log.exception("%s: deadline callback failed", self.owner)
+
+    def stats(self) -> dict[str, float]:
+        return {
+            "received": self.received,
+            "dropped": self.dropped,
+            "malformed": self.malformed,
+            "deadline_missed": self.deadline_missed,
+            "budget_overruns": self.budget_overruns,
+            "queued": len(self._inbox),
+        }
+
+    def close(self) -> None:
+        """Undeclare from zenoh; a waiting reader is cancelled."""
+        if self._closed:
+            return
+        self._closed = True
+        self.bus._subs.discard(self)
+        if self._zsub is not None:
+            try:
+                self._zsub.undeclare()
+            except Exception:  # session already closed
+                pass
+        if self._waiter is not None and not self._waiter.done():
+            self._waiter.cancel()
+
+
+class Bus:
+    """One zenoh session shared by every component of a daemon, keyed under ``gazeserve/<rig>/``.
+
+    Must be created inside a running event loop. Always ``close()`` it (it is an async context
+    manager): a zenoh session with callbacks left open keeps the process from exiting.
+    """
+
+    def __init__(self, session: zenoh.Session, rig: str) -> None:
+        self.session = session
+        self.rig = rig
+        self.loop = asyncio.get_running_loop()
+        self._publishers: dict[str, Any] = {}
+        self._subs: set[Subscription[Any]] = set()
+        self._queryables: list[Any] = []
+        self._tokens: dict[str, Any] = {}
+        self._monitor: asyncio.Task[None] | None = None
+        self._closed = False
+        self.malformed_total = 0
+        self.malformed_by_key: collections.Counter[str] = collections.Counter()
+        self._last_malformed_log: dict[str, float] = {}
+        #: Called with a component name whenever that component does bus work (liveliness).
+        self.beat: Callable[[str], None] = lambda name: None
+        self._event_topic = Topic("event", Event)
+
+    @classmethod
+    def open(cls, settings: ZenohSettings | None = None, rig: str = "sim") -> Bus:
+        """Open a zenoh session from ``settings`` (default: isolated, loopback only)."""
+        session = zenoh.open(build_zenoh_config(settings or ZenohSettings()))
+        return cls(session, rig)
+
+    def key(self, topic: Topic[Any] | str) -> str:
+        rel = topic if isinstance(topic, str) else topic.key
+        return f"gazeserve/{self.rig}/{rel}"
+
+    # --- publishing ----------------------------------------------------------------------------
+    def _publisher(self, topic: Topic[Any]) -> Any:
+        key = self.key(topic)
+        pub = self._publishers.get(key)
+        if pub is None:
+            cc = zenoh.CongestionControl.BLOCK if topic.policy is Overflow.KEEP_ALL else zenoh.CongestionControl.DROP
+            pub = self.session.declare_publisher(
+                key, encoding=zenoh.Encoding(encoding_for(topic.type)), congestion_control=cc
+            )
+            self._publishers[key] = pub
+        return pub
+
+    def publish(self, topic: Topic[M], msg: M) -> None:
+        """Publish ``msg`` on ``topic`` (synchronous and quick: zenoh queues it)."""
+        if not isinstance(msg, topic.type):
+            raise TypeError(f"topic {topic.key} carries {topic.type.__name__}, got {type(msg).__name__}")
+        if self._closed:
+            return
+        self._publisher(topic).put(encode(msg))
+
+    def publish_raw(self, key: str, payload: bytes) -> None:
+        """Put raw bytes on a rig-relative key (tests and tools; bypasses typing on purpose)."""
+        self.session.put(self.key(key), payload)
+
+    def emit_event(self, source: str, name: str, detail: str = "", data: dict[str, Any] | None = None) -> None:
+        """Log and publish an :class:`Event`."""
+        log.info("event %s from %s: %s", name, source, detail)
+        try:
+            self.publish(
+                self._event_topic,
+                Event(t=time.monotonic(), source=source, name=name, detail=detail, data=data or {}),
+            )
+        except Exception:
+            log.exception("could not publish event %s", name)
+
+    # --- subscribing ---------------------------------------------------------------------------
+    def subscribe(
+        self,
+        topic: Topic[M],
+        *,
+        maxsize: int = 256,
+        deadline_s: float | None = None,
+        budget_s: float | None = None,
+        owner: str = "",
+    ) -> Subscription[M]:
+        """Subscribe to ``topic``; the key may hold zenoh wildcards (``gaze/*``)."""
+        if maxsize < 1:
+            raise ValueError("maxsize must be at least 1")
+        sub: Subscription[M] = Subscription(
+            self, topic, maxsize=maxsize, deadline_s=deadline_s, budget_s=budget_s, owner=owner or "bus"
+        )
+        sub._zsub = self.session.declare_subscriber(self.key(topic), sub._on_sample)
+        self._subs.add(sub)
+        if deadline_s is not None:
+            self._ensure_monitor()
+        return sub
+
+    def count_malformed(self, key: str, why: str, owner: str) -> None:
+        self.malformed_total += 1
+        self.malformed_by_key[key] += 1
+        now = time.monotonic()
+        # Log at most once a second per key: garbage at 1 kHz must not flood the journal.
+        if now - self._last_malformed_log.get(key, -1e9) >= 1.0:
+            self._last_malformed_log[key] = now
+            log.warning(
+                "%s: dropped malformed message on %s: %s (%d so far on this key)",
+                owner,
+                key,
+                why,
+                self.malformed_by_key[key],
+            )
+
+    def _ensure_monitor(self) -> None:
+        if self._monitor is None or self._monitor.done():
+            self._monitor = self.loop.create_task(self._deadline_monitor(), name="bus-deadlines")
+
+    async def _deadline_monitor(self) -> None:
+        while not self._closed:
+            deadlines = [s.deadline_s for s in self._subs if s.deadline_s is not None]
+            tick = min(0.1, max(0.002, min(deadlines) / 5)) if deadlines else 0.1
+            await asyncio.sleep(tick)
+            now = time.monotonic()
+            for s in list(self._subs):
+                s._check_deadline(now)
+
+    # --- request / reply -----------------------------------------------------------------------
+    def serve(self, key: str, handler: QueryHandler) -> None:
+        """Answer zenoh queries on a rig-relative key with ``await handler(request) -> reply``.
+
+        Request and reply are msgpack maps (the query's payload, or its selector parameters when
+        it has none). The handler runs on the loop; a failure replies with an error.
+        """
+        full = self.key(key)
+        loop = self.loop
+
+        def on_query(query: zenoh.Query) -> None:
+            # zenoh thread: hand off only. Reply and drop the query from the loop side.
+            try:
+                request: dict[str, Any] = {}
+                if query.payload is not None:
+                    data = msgpack.unpackb(query.payload.to_bytes(), raw=False)
+                    if isinstance(data, dict):
+                        request = data
+                else:
+                    request = dict(query.parameters)
+            except Exception:
+                request = {"_malformed": True}
+            asyncio.run_coroutine_threadsafe(self._answer(query, full, handler, request), loop)
+
+        self._queryables.append(self.session.declare_queryable(full, on_query))
+
+    async def _answer(self, query: zenoh.Query, key: str, handler: QueryHandler, request: dict[str, Any]) -> None:
+        try:
+            if request.get("_malformed"):
+                raise ValueError("request payload is not a msgpack map")
+            reply = await handler(request)
+            payload = msgpack.packb(reply, use_bin_type=True)
+            await asyncio.to_thread(query.reply, key, payload, encoding=zenoh.Encoding("application/msgpack"))
+        except Exception as e:
+            log.warning("query on %s failed: %s", key, e)
+            try:
+                query.reply_err(msgpack.packb({"error": str(e)}))
+            except Exception:
+                pass
+        finally:
+            query.drop()  # a live query object makes the caller wait its whole timeout
+
+    async def query(
+        self, key: str, request: dict[str, Any] | None = None, timeout: float = 2.0
+    ) -> list[dict[str, Any]]:
+        """Ask every queryable on a rig-relative key; return the decoded replies."""
+        full = self.key(key)
+
+        def run() -> list[dict[str, Any]]:
+            payload = msgpack.packb(request or {}, use_bin_type=True)
+            out: list[dict[str, Any]] = []
+            for reply in self.session.get(full, payload=payload, timeout=timeout):
+                if reply.ok is not None:
+                    out.append(msgpack.unpackb(reply.ok.payload.to_bytes(), raw=False))
+                else:
+                    out.append({"error": msgpack.unpackb(reply.err.payload.to_bytes(), raw=False)})
+            return out
+
+        return await asyncio.to_thread(run)
+
+    # --- liveliness ----------------------------------------------------------------------------
+    def declare_alive(self, name: str) -> None:
+        """Hold a zenoh liveliness token ``gazeserve/<rig>/alive/<name>``."""
+        if name not in self._tokens and not self._closed:
+            self._tokens[name] = self.session.liveliness().declare_token(self.key(f"alive/{name}"))
+
+    def revoke_alive(self, name: str) -> None:
+        tok = self._tokens.pop(name, None)
+        if tok is not None:
+            try:
+                tok.undeclare()
+            except Exception:
+                pass
+
+    # --- lifecycle -----------------------------------------------------------------------------
+    def stats(self) -> dict[str, dict[str, float]]:
+        return {f"{s.owner}:{s.topic.key}": s.stats() for s in self._subs}
+
+    def close(self) -> None:
+        """Undeclare everything and close the session (idempotent; safe on every exit path)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._monitor is not None:
+            self._monitor.cancel()
+        for s in list(self._subs):
+            s.close()
+        for name in list(self._tokens):
+            self.revoke_alive(name)
+        # Closing from a non-zenoh thread with nothing in flight on our side; runs in the caller's
+        # thread because every callback here returns immediately.
+        done = threading.Event()
+
+        def _close() -> None:
+            try:
+                self.session.close()
+            finally:
+                done.set()
+
+        t = threading.Thread(target=_close, name="zenoh-close", daemon=True)
+        t.start()
+        if not done.wait(2.0):
+            log.warning("zenoh session did not close within 2 s; continuing shutdown")
+
+    async def __aenter__(self) -> Bus:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,165 @@
+"""Components: the unit the supervisor runs, and the context it hands them.
+
+A component is a class with a pydantic ``Config`` and ``async def run(self, ctx)`` that runs until
+cancelled. It reads and writes topics through ``ctx`` and never calls another component. Keep the
+algorithm in a plain class with explicit times (testable and benchmarkable without a bus) and make
+the component a thin loop around it.
+
+Liveliness (ROS 2 meaning): a component is alive while it beats — every ``recv``/``publish``
+through ``ctx`` beats, and so does ``ctx.beat()`` — or while it waits on the bus or in
+``ctx.sleep``/``ctx.idle()``. One that neither beats nor waits for longer than its lease is
+reported and restarted by the supervisor.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import AsyncIterator, Iterator
+from typing import Any, ClassVar, TypeVar
+
+from pydantic import BaseModel, ConfigDict
+
+from gazeserve import topics
+from gazeserve.bus import Bus, QueryHandler, Subscription
+from gazeserve.messages import Health, Message, Scene
+from gazeserve.topics import Topic
+
+M = TypeVar("M", bound=Message)
+
+
+class ComponentConfig(BaseModel):
+    """Base for component configs: unknown keys are errors, so typos in a rig file are caught."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+class Component:
+    """Base class of every driver and pipeline plugin."""
+
+    Config: ClassVar[type[ComponentConfig]] = ComponentConfig
+    #: One-line description shown by ``gazeserve plugins``.
+    summary: ClassVar[str] = ""
+
+    def __init__(self, config: ComponentConfig | None = None) -> None:
+        self.config = config if config is not None else self.Config()
+
+    async def run(self, ctx: Context) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class Context:
+    """What a running component gets: the bus, its name, the scene, a logger and liveliness."""
+
+    def __init__(self, name: str, bus: Bus, scene: Scene | None = None, lease_s: float = 2.0) -> None:
+        self.name = name
+        self.bus = bus
+        self.rig = bus.rig
+        self.scene = scene if scene is not None else Scene(t=0.0, goals=[])
+        self.log = logging.getLogger(f"gazeserve.{name}")
+        self.lease_s = lease_s
+        self.last_beat = time.monotonic()
+        self._idle = 0
+        self._subs: list[Subscription[Any]] = []
+
+    # --- time ----------------------------------------------------------------------------------
+    @staticmethod
+    def now() -> float:
+        """Host monotonic time, s (the ``t`` of every message)."""
+        return time.monotonic()
+
+    async def sleep(self, seconds: float) -> None:
+        """Sleep without counting as hung."""
+        with self.idle():
+            await asyncio.sleep(seconds)
+        self.beat()
+
+    async def ticker(self, rate_hz: float) -> AsyncIterator[float]:
+        """Yield the tick time at ``rate_hz`` without drift; a late tick is skipped, not bunched."""
+        period = 1.0 / rate_hz
+        next_t = time.monotonic()
+        while True:
+            now = time.monotonic()
+            if next_t > now:
+                await self.sleep(next_t - now)
+            elif now - next_t > period:
+                next_t = now  # we fell behind: resynchronise rather than fire a burst
+            self.beat()
+            yield next_t
+            next_t += period
+
+    # --- liveliness ----------------------------------------------------------------------------
+    def beat(self) -> None:
+        """Assert liveliness."""
+        self.last_beat = time.monotonic()
+
+    @contextlib.contextmanager
+    def idle(self) -> Iterator[None]:
+        """Mark a legitimate wait on something outside the bus (a socket, a device)."""
+        self._idle += 1
+        try:
+            yield
+        finally:
+            self._idle -= 1
+            self.beat()
+
+    def is_alive(self, now: float | None = None) -> bool:
+        now = time.monotonic() if now is None else now
+        return (
+            self._idle > 0 or any(s._waiter is not None for s in self._subs) or (now - self.last_beat <= self.lease_s)
+        )
+
+    # --- bus -----------------------------------------------------------------------------------
+    def publish(self, topic: Topic[M], msg: M) -> None:
+        self.bus.publish(topic, msg)
+        self.beat()
+
+    def subscribe(
+        self,
+        topic: Topic[M],
+        *,
+        maxsize: int = 256,
+        deadline_s: float | None = None,
+        budget_s: float | None = None,
+    ) -> Subscription[M]:
+        """Subscribe with this component as owner; closed automatically when the component stops."""
+        sub = self.bus.subscribe(topic, maxsize=maxsize, deadline_s=deadline_s, budget_s=budget_s, owner=self.name)
+        self._subs.append(sub)
+        return sub
+
+    def serve(self, key: str, handler: QueryHandler) -> None:
+        self.bus.serve(key, handler)
+
+    def event(self, name: str, detail: str = "", **data: Any) -> None:
+        self.bus.emit_event(self.name, name, detail, data)
+
+    def health(self, status: str, detail: str = "", **metrics: float) -> None:
+        """Publish this component's :class:`Health`."""
+        self.publish(
+            topics.health(self.name),
+            Health(t=self.now(), component=self.name, status=status, detail=detail, metrics=metrics),  # type: ignore[arg-type]
+        )
+
+    @contextlib.contextmanager
+    def budget(self, seconds: float, what: str = "handler") -> Iterator[None]:
+        """Time a block; longer than ``seconds`` publishes a ``budget_overrun`` event."""
+        t0 = time.monotonic()
+        try:
+            yield
+        finally:
+            spent = time.monotonic() - t0
+            if spent > seconds:
+                self.event(
+                    "budget_overrun",
+                    f"{what} took {spent * 1e3:.2f} ms, budget {seconds * 1e3:.2f} ms",
+                    what=what,
+                    spent_s=spent,
+                    budget_s=seconds,
+                )
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.close()
+        self._subs.clear()

@@ -1,0 +1,375 @@
+"""Every message type that travels on the gazeserve bus.
+
+Each type is a pydantic v2 model with a stable ``KIND`` name and a schema ``VERSION``. On the wire a
+message is the msgpack encoding of a map holding ``kind``, ``v`` and the model's plain-data dump (see
+:mod:`gazeserve.wire` and README.md). Times are seconds: ``t`` is always the host's monotonic clock
+(``time.monotonic()``, shared by every process on one machine); a device's own clock, where it has
+one, travels beside it as ``t_device``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+__all__ = [
+    "AreaOfInterest",
+    "EmergencyStop",
+    "EndEffectorPose",
+    "Event",
+    "Fixation",
+    "GazeSample",
+    "Goal",
+    "GoalProbabilities",
+    "GoalQueueState",
+    "Health",
+    "LabeledFixation",
+    "Message",
+    "MotionCommand",
+    "OperatorInput",
+    "RobotState",
+    "Scene",
+    "message_types",
+]
+
+#: Coordinate spaces a gaze sample or fixation can be expressed in.
+#: ``scene_norm``: scene-camera image, normalized 0..1 with origin bottom-left (Pupil's convention);
+#: ``scene_px``: scene-camera pixels, origin top-left; ``surface_norm``: normalized coordinates on a
+#: tracked surface (0..1); ``plane_mm``: the robot's work plane in millimetres; ``visual_deg``: visual
+#: angle in degrees relative to the screen or head centre.
+GazeSpace = Literal["scene_norm", "scene_px", "surface_norm", "plane_mm", "visual_deg"]
+
+
+class Message(BaseModel):
+    """Base of every bus message: frozen, strict about unknown fields, with host time ``t`` (s)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    KIND: ClassVar[str] = ""
+    VERSION: ClassVar[int] = 1
+
+    t: float = Field(description="host monotonic time, s")
+
+    @field_validator("t")
+    @classmethod
+    def _finite_time(cls, v: float) -> float:
+        if not math.isfinite(v):
+            raise ValueError("t must be a finite number of seconds")
+        return v
+
+
+def _finite_or_none(v: float | None, name: str) -> float | None:
+    if v is not None and not math.isfinite(v):
+        raise ValueError(f"{name} must be finite")
+    return v
+
+
+class GazeSample(Message):
+    """One gaze estimate from an eye tracker.
+
+    ``x``/``y`` are in ``space`` units; a lost sample (blink, dropout) has ``x``/``y`` = None and
+    confidence 0. ``confidence`` is the tracker's own 0..1 quality (Pupil: 2-D pupil confidence).
+    """
+
+    KIND: ClassVar[str] = "gaze_sample"
+    device: str
+    t_device: float | None = Field(default=None, description="device clock, s (device epoch)")
+    x: float | None = None
+    y: float | None = None
+    space: GazeSpace = "scene_norm"
+    confidence: float = Field(default=1.0, ge=0.0, le=1.0)
+    #: Gaze mapped onto the robot plane, mm, when the driver or a surface tracker supplies it.
+    plane_x_mm: float | None = None
+    plane_y_mm: float | None = None
+    #: 3-D gaze point in scene-camera coordinates, mm (Pupil ``gaze_point_3d``, Tobii ``gaze3d``).
+    gaze3d_mm: tuple[float, float, float] | None = None
+    pupil_diameter_mm: float | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> GazeSample:
+        for name in ("x", "y", "plane_x_mm", "plane_y_mm", "t_device", "pupil_diameter_mm"):
+            _finite_or_none(getattr(self, name), name)
+        if (self.x is None) != (self.y is None):
+            raise ValueError("x and y must both be given or both be None")
+        return self
+
+    @property
+    def valid(self) -> bool:
+        """True when the sample carries a position."""
+        return self.x is not None
+
+
+class Fixation(Message):
+    """A fixation, announced while it lasts and closed when it ends.
+
+    A detector publishes ``status="open"`` as soon as the minimum duration is met (so goal models can
+    act early), may update it, and publishes ``status="closed"`` once with the final values. The same
+    ``id`` is kept throughout. ``x``/``y`` are the centroid in ``space`` units; ``dispersion`` is in
+    the same units (degrees for angular dispersion). ``t`` is the publication time.
+    """
+
+    KIND: ClassVar[str] = "fixation"
+    device: str
+    id: int
+    status: Literal["open", "closed"]
+    start_t: float = Field(description="host time of the first sample, s")
+    end_t: float = Field(description="host time of the last sample so far, s")
+    x: float
+    y: float
+    space: GazeSpace = "scene_norm"
+    dispersion: float = Field(default=0.0, ge=0.0)
+    n_samples: int = Field(default=0, ge=0)
+    confidence: float = Field(default=1.0, ge=0.0, le=1.0)
+    plane_x_mm: float | None = None
+    plane_y_mm: float | None = None
+    #: False when a quality filter (e.g. the dispersion/duration ratio against smooth pursuit) says
+    #: this fixation must not become a goal.
+    goal_eligible: bool = True
+    method: str = ""
+
+    @property
+    def duration_ms(self) -> float:
+        return (self.end_t - self.start_t) * 1000.0
+
+    @model_validator(mode="after")
+    def _check(self) -> Fixation:
+        for name in ("start_t", "end_t", "x", "y", "dispersion"):
+            _finite_or_none(getattr(self, name), name)
+        if self.end_t < self.start_t:
+            raise ValueError("end_t must not precede start_t")
+        return self
+
+
+class LabeledFixation(Message):
+    """A fixation with its semantic label against the scene.
+
+    ``label`` is the nearest area of interest or keypoint within its radius (``"none"`` otherwise);
+    ``group`` is the label group (e.g. ``tool``, ``robot``, ``goal:<id>``, ``none``) per the
+    configured mapping; ``goal`` is the goal id when the label names one; ``distance_mm`` the distance
+    to the labelled thing on the plane.
+    """
+
+    KIND: ClassVar[str] = "labeled_fixation"
+    fixation: Fixation
+    label: str = "none"
+    group: str = "none"
+    goal: str | None = None
+    distance_mm: float | None = None
+
+
+class OperatorInput(Message):
+    """Operator input from a joystick or similar: axes in -1..1, buttons pressed or not."""
+
+    KIND: ClassVar[str] = "operator_input"
+    device: str
+    axes: list[float]
+    buttons: list[bool] = Field(default_factory=list)
+    t_device: float | None = None
+
+    @field_validator("axes")
+    @classmethod
+    def _axes(cls, v: list[float]) -> list[float]:
+        for a in v:
+            if not math.isfinite(a) or abs(a) > 1.0 + 1e-9:
+                raise ValueError(f"axis value {a!r} outside -1..1")
+        return v
+
+
+class EndEffectorPose(Message):
+    """End-effector position on the robot plane, mm, from a tracker (camera) or forward kinematics.
+
+    ``tracked`` is False when the tracker lost the marker and this is the last good position.
+    """
+
+    KIND: ClassVar[str] = "end_effector_pose"
+    source: str
+    x_mm: float
+    y_mm: float
+    z_mm: float = 0.0
+    tracked: bool = True
+    t_device: float | None = None
+
+
+class RobotState(Message):
+    """A robot's own state: joint angles (deg), end-effector position (mm), attached or not.
+
+    ``attached`` means the system holds the arm (servos powered / assistance engaged); when False
+    the operator has control. ``keypoints`` are named plane positions (mm) of links, joints and tool,
+    used by the labeler for moving areas of interest.
+    """
+
+    KIND: ClassVar[str] = "robot_state"
+    robot: str
+    joints_deg: list[float]
+    ee_x_mm: float
+    ee_y_mm: float
+    ee_z_mm: float = 0.0
+    attached: bool = False
+    moving: bool = False
+    keypoints: dict[str, tuple[float, float]] = Field(default_factory=dict)
+    fault: str | None = None
+
+
+class Goal(BaseModel):
+    """A candidate goal on the work plane (an LED, a morsel), mm."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    id: str
+    x_mm: float
+    y_mm: float
+    z_mm: float = 0.0
+    radius_mm: float = Field(default=20.0, gt=0)
+    #: Whether the goal is currently a valid target (a lit LED, a present morsel).
+    active: bool = True
+
+
+class AreaOfInterest(BaseModel):
+    """A static, named circular area on the plane that is not a goal (a start pad, a screen), mm."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    id: str
+    x_mm: float
+    y_mm: float
+    radius_mm: float = Field(default=20.0, gt=0)
+    group: str = "none"
+
+
+class Scene(Message):
+    """The scene: candidate goals, static areas of interest and the label-group mapping."""
+
+    KIND: ClassVar[str] = "scene"
+    goals: list[Goal]
+    aois: list[AreaOfInterest] = Field(default_factory=list)
+    #: label → group; labels not listed map to themselves for goals (``goal:<id>``) and ``none``.
+    label_groups: dict[str, str] = Field(default_factory=dict)
+    task: str = ""
+
+    @model_validator(mode="after")
+    def _unique(self) -> Scene:
+        ids = [g.id for g in self.goals]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"goal ids must be unique, got {ids}")
+        return self
+
+
+class GoalProbabilities(Message):
+    """A goal model's belief: one probability per goal id, summing to 1.
+
+    ``evidence`` counts the observations the model has used (fixations, joystick ticks); a model
+    with no evidence publishes its prior.
+    """
+
+    KIND: ClassVar[str] = "goal_probabilities"
+    model: str
+    goals: list[str]
+    probabilities: list[float]
+    evidence: int = Field(default=0, ge=0)
+
+    @model_validator(mode="after")
+    def _check(self) -> GoalProbabilities:
+        if len(self.goals) != len(self.probabilities):
+            raise ValueError(f"{len(self.goals)} goals but {len(self.probabilities)} probabilities")
+        for p in self.probabilities:
+            if not math.isfinite(p) or p < 0.0 or p > 1.0 + 1e-9:
+                raise ValueError(f"probability {p!r} outside 0..1")
+        if self.probabilities and abs(sum(self.probabilities) - 1.0) > 1e-6:
+            raise ValueError(f"probabilities sum to {sum(self.probabilities)}, expected 1")
+        return self
+
+    def best(self) -> tuple[str | None, float]:
+        """The most probable goal and its probability; (None, 0) when there are no goals."""
+        if not self.goals:
+            return None, 0.0
+        i = max(range(len(self.goals)), key=self.probabilities.__getitem__)
+        return self.goals[i], self.probabilities[i]
+
+
+class GoalQueueState(Message):
+    """The goal queue: the goal being worked on, those waiting in order, those reached."""
+
+    KIND: ClassVar[str] = "goal_queue_state"
+    current: str | None = None
+    queued: list[str] = Field(default_factory=list)
+    reached: list[str] = Field(default_factory=list)
+    reason: str = ""
+
+
+class MotionCommand(Message):
+    """A command to a motion driver.
+
+    ``mode``: ``attach`` takes hold of the arm at ``joints_deg``; ``move`` moves to ``joints_deg``;
+    ``hold`` keeps the current pose; ``detach`` releases the arm to the operator. A driver ignores a
+    command whose ``valid_until`` (host time, s) has passed, and stops the robot when no fresh
+    command arrives within its deadman interval.
+    """
+
+    KIND: ClassVar[str] = "motion_command"
+    robot: str
+    mode: Literal["attach", "move", "hold", "detach"]
+    seq: int = Field(ge=0)
+    valid_until: float = Field(description="host time after which the command must be ignored, s")
+    joints_deg: list[float] | None = None
+    #: Planar target the joints were solved for, mm (informational).
+    x_mm: float | None = None
+    y_mm: float | None = None
+    goal: str | None = None
+    assist: float = Field(default=1.0, ge=0.0, le=1.0, description="assistance level 0..1")
+
+    @model_validator(mode="after")
+    def _check(self) -> MotionCommand:
+        if self.mode in ("attach", "move") and not self.joints_deg:
+            raise ValueError(f"mode {self.mode!r} needs joints_deg")
+        for a in self.joints_deg or []:
+            if not math.isfinite(a):
+                raise ValueError("joint angles must be finite")
+        return self
+
+
+class EmergencyStop(Message):
+    """Emergency stop: while ``engaged``, every motion driver halts and releases."""
+
+    KIND: ClassVar[str] = "emergency_stop"
+    source: str
+    engaged: bool = True
+    reason: str = ""
+
+
+class Health(Message):
+    """A component's health, published periodically and on every change.
+
+    ``status``: ``starting``, ``ok``, ``degraded`` (running with a problem, e.g. reconnecting),
+    ``error`` (crashed, restarting), ``failed`` (gave up after the crash-loop limit), ``stopped``.
+    ``metrics`` holds numbers such as rates (Hz), clock offsets (s) and counters.
+    """
+
+    KIND: ClassVar[str] = "health"
+    component: str
+    status: Literal["starting", "ok", "degraded", "error", "failed", "stopped"]
+    detail: str = ""
+    metrics: dict[str, float] = Field(default_factory=dict)
+
+
+class Event(Message):
+    """Something that happened: ``deadline_missed``, ``liveliness_lost``, ``budget_overrun``,
+    ``restarted``, ``failed``, ``malformed``, ``goal_reached``, … with free-form ``data``."""
+
+    KIND: ClassVar[str] = "event"
+    source: str
+    name: str
+    detail: str = ""
+    data: dict[str, Any] = Field(default_factory=dict)
+
+
+def message_types() -> dict[str, type[Message]]:
+    """All message classes by kind name."""
+    out: dict[str, type[Message]] = {}
+    stack: list[type[Message]] = [Message]
+    while stack:
+        cls = stack.pop()
+        for sub in cls.__subclasses__():
+            if sub.KIND:
+                out[sub.KIND] = sub
+            stack.append(sub)
+    return out
