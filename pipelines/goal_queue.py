@@ -1,0 +1,305 @@
+"""The goal queue of the LED task (thesis Algorithms 1 and 3): which goals the operator wants, in order.
+
+A goal-eligible, confident fixation labelled with an active goal (``LabeledFixation.goal``) is a
+*potential goal*; it joins the queue unless it is the current goal, already queued or already
+reached. The same happens for the most probable goal of a :class:`GoalProbabilities` message above a
+confidence threshold, so the HMM and fusion models drive the same loop. The first goal of the queue
+is the *current* goal, the one the motion controller works on.
+
+Who decides "reached": this queue, and only this queue. It watches the end-effector (tracker poses
+and/or robot state) and moves a goal to *reached* once the end-effector comes within ``reach_mm``
+(10 mm, the thesis's visiting radius) of it. The motion controller only follows ``current``; that
+keeps one owner for the queue state, and it works the same whether the robot or the operator moved
+the arm there. Passing within reach of a *queued* goal marks it reached too (the LED was visited).
+The controller can still veto a goal it cannot reach: an ``Event`` named ``goal_rejected`` with
+``data["goal"]`` drops that goal from the queue (reason ``rejected``).
+
+State is published on ``topics.goal_queue()`` on every change (``reason`` says which) and once a
+second; the queryable ``goal/queue/reset`` empties it for a new trial and replies with the new state.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from dataclasses import dataclass, field
+
+from pydantic import Field
+
+from gazeserve import topics
+from gazeserve.component import Component, ComponentConfig, Context
+from gazeserve.messages import (
+    EndEffectorPose,
+    Event,
+    Goal,
+    GoalProbabilities,
+    GoalQueueState,
+    LabeledFixation,
+    RobotState,
+    Scene,
+)
+
+__all__ = ["RESET_KEY", "GoalQueue", "GoalQueueConfig", "GoalQueueCore"]
+
+#: Rig-relative key of the reset queryable.
+RESET_KEY = "goal/queue/reset"
+
+
+class GoalQueueConfig(ComponentConfig):
+    """Goal queue settings."""
+
+    #: Labeled fixations come from here (``*``: every eye tracker).
+    fixation_source: str = "*"
+    #: Minimum fixation confidence (0..1) for a fixation to count as a potential goal.
+    min_confidence: float = Field(default=0.6, ge=0.0, le=1.0)
+    #: Also queue the best goal of this goal model's probabilities (``None``: fixations only).
+    probabilities_model: str | None = None
+    #: Probability above which the best goal of a model becomes a potential goal.
+    probability_threshold: float = Field(default=0.8, gt=0.0, le=1.0)
+    #: Minimum evidence a model must have seen before its best goal counts.
+    min_evidence: int = Field(default=1, ge=0)
+    #: Whether labeled fixations feed the queue (switch off to run on a model alone).
+    use_fixations: bool = True
+    #: The end-effector within this distance of a goal reaches it, mm (thesis: 10 mm).
+    reach_mm: float = Field(default=10.0, gt=0.0)
+    #: End-effector positions come from tracker poses of this source (``None``: not used).
+    pose_source: str | None = "*"
+    #: …and from the state of this robot while attached (``None``: not used).
+    robot: str | None = "*"
+    #: Republish the unchanged state this often, s (for late subscribers).
+    republish_s: float = Field(default=1.0, gt=0.0)
+
+
+@dataclass
+class GoalQueueCore:
+    """The queue's rules, without a bus. Times are host seconds; positions mm.
+
+    ``goals`` holds the scene's goals by id; only active ones can be queued. Every mutating method
+    returns True when the state changed (so the caller publishes).
+    """
+
+    reach_mm: float = 10.0
+    min_confidence: float = 0.6
+    probability_threshold: float = 0.8
+    min_evidence: int = 1
+    goals: dict[str, Goal] = field(default_factory=dict)
+    current: str | None = None
+    queued: list[str] = field(default_factory=list)
+    reached: list[str] = field(default_factory=list)
+    reason: str = ""
+    #: Host time each goal entered the queue (for latency figures), s.
+    queued_at: dict[str, float] = field(default_factory=dict)
+    rejected: list[str] = field(default_factory=list)
+
+    # --- scene -----------------------------------------------------------------------------------
+    def set_scene(self, goals: list[Goal]) -> bool:
+        """Replace the known goals; queued goals that vanished or went inactive are dropped."""
+        self.goals = {g.id: g for g in goals}
+        gone = [g for g in [*([self.current] if self.current else []), *self.queued] if not self._active(g)]
+        if not gone:
+            return False
+        self.queued = [g for g in self.queued if g not in gone]
+        if self.current in gone:
+            self.current = None
+            self._promote()
+        self.reason = "scene"
+        return True
+
+    def _active(self, goal_id: str) -> bool:
+        g = self.goals.get(goal_id)
+        return g is not None and g.active
+
+    # --- potential goals -------------------------------------------------------------------------
+    def offer(self, goal_id: str, t: float, reason: str = "offered") -> bool:
+        """Queue ``goal_id`` unless it is current, queued, reached, rejected or not an active goal."""
+        if not self._active(goal_id):
+            return False
+        if self.is_known(goal_id):
+            return False
+        self.queued.append(goal_id)
+        self.queued_at[goal_id] = t
+        self._promote()
+        self.reason = reason
+        return True
+
+    def on_fixation(self, lf: LabeledFixation) -> bool:
+        """Thesis Algorithm 1: an eligible, confident fixation on a goal is a potential goal."""
+        fx = lf.fixation
+        if lf.goal is None or not fx.goal_eligible or fx.confidence < self.min_confidence:
+            return False
+        return self.offer(lf.goal, lf.t, "fixation")
+
+    def on_probabilities(self, gp: GoalProbabilities) -> bool:
+        """A model's best goal above the threshold, with enough evidence, is a potential goal."""
+        best, p = gp.best()
+        if best is None or p < self.probability_threshold or gp.evidence < self.min_evidence:
+            return False
+        return self.offer(best, gp.t, f"probabilities:{gp.model}")
+
+    # --- reaching ----------------------------------------------------------------------------------
+    def on_position(self, x_mm: float, y_mm: float, t: float) -> bool:
+        """The end-effector at (x, y): the current goal, or a queued one, within reach is reached."""
+        if not (math.isfinite(x_mm) and math.isfinite(y_mm)):
+            return False
+        hit = [
+            gid
+            for gid in [*([self.current] if self.current else []), *self.queued]
+            if math.hypot(self.goals[gid].x_mm - x_mm, self.goals[gid].y_mm - y_mm) <= self.reach_mm
+        ]
+        if not hit:
+            return False
+        for gid in hit:
+            self._mark_reached(gid)
+        self.reason = "reached"
+        return True
+
+    def mark_reached(self, goal_id: str) -> bool:
+        """Mark a goal reached by decision of someone else (a task supervisor)."""
+        if goal_id != self.current and goal_id not in self.queued:
+            return False
+        self._mark_reached(goal_id)
+        self.reason = "reached"
+        return True
+
+    def reject(self, goal_id: str) -> bool:
+        """Drop a goal the robot cannot reach; it is not queued again until reset."""
+        if goal_id != self.current and goal_id not in self.queued:
+            return False
+        self.queued = [g for g in self.queued if g != goal_id]
+        if goal_id == self.current:
+            self.current = None
+            self._promote()
+        # Not queued again this trial, but recorded apart from the reached goals.
+        self.rejected.append(goal_id)
+        self.reason = "rejected"
+        return True
+
+    def _mark_reached(self, goal_id: str) -> None:
+        if goal_id == self.current:
+            self.current = None
+        else:
+            self.queued.remove(goal_id)
+        self.reached.append(goal_id)
+        self._promote()
+
+    def _promote(self) -> None:
+        if self.current is None and self.queued:
+            self.current = self.queued.pop(0)
+
+    def reset(self) -> bool:
+        """Empty everything for a new trial."""
+        self.current = None
+        self.queued = []
+        self.reached = []
+        self.rejected = []
+        self.queued_at = {}
+        self.reason = "reset"
+        return True
+
+    def is_known(self, goal_id: str) -> bool:
+        """True when the goal is current, queued, reached or rejected (it will not be queued)."""
+        return goal_id == self.current or goal_id in self.queued or goal_id in self.reached or goal_id in self.rejected
+
+    def state(self, t: float) -> GoalQueueState:
+        return GoalQueueState(
+            t=t, current=self.current, queued=list(self.queued), reached=list(self.reached), reason=self.reason
+        )
+
+
+class GoalQueue(Component):
+    """Goal queue: potential goals from labeled fixations (and goal probabilities) → ``goal/queue``."""
+
+    Config = GoalQueueConfig
+    summary = "LED-task goal queue (thesis Alg. 1/3): fixations/probabilities → current, queued, reached goals"
+
+    def __init__(self, config: GoalQueueConfig | None = None) -> None:
+        super().__init__(config)
+        self.cfg: GoalQueueConfig = self.config  # type: ignore[assignment]
+        self.core = GoalQueueCore(
+            reach_mm=self.cfg.reach_mm,
+            min_confidence=self.cfg.min_confidence,
+            probability_threshold=self.cfg.probability_threshold,
+            min_evidence=self.cfg.min_evidence,
+        )
+
+    async def run(self, ctx: Context) -> None:
+        core = self.core
+        core.set_scene(ctx.scene.goals)
+        topic = topics.goal_queue()
+
+        def publish() -> None:
+            ctx.publish(topic, core.state(ctx.now()))
+
+        async def reset(request: dict[str, object]) -> dict[str, object]:
+            core.reset()
+            publish()
+            ctx.event("goal_queue_reset", "goal queue reset for a new trial")
+            return core.state(ctx.now()).model_dump()
+
+        ctx.serve(RESET_KEY, reset)
+        core.reason = "start"
+        publish()
+
+        async def scenes() -> None:
+            async for sc in ctx.subscribe(topics.scene()):
+                assert isinstance(sc, Scene)
+                if core.set_scene(sc.goals):
+                    publish()
+
+        async def fixations() -> None:
+            async for lf in ctx.subscribe(topics.labeled_fixation(self.cfg.fixation_source)):
+                assert isinstance(lf, LabeledFixation)
+                if core.on_fixation(lf):
+                    ctx.event("goal_queued", f"goal {lf.goal} queued from fixation {lf.fixation.id}", goal=lf.goal)
+                    publish()
+
+        async def probabilities(model: str) -> None:
+            async for gp in ctx.subscribe(topics.goal_probabilities(model)):
+                assert isinstance(gp, GoalProbabilities)
+                if core.on_probabilities(gp):
+                    publish()
+
+        def reached(x: float, y: float, t: float) -> None:
+            before = set(core.reached)
+            if core.on_position(x, y, t):
+                for gid in set(core.reached) - before:
+                    ctx.event("goal_reached", f"goal {gid} reached", goal=gid)
+                publish()
+
+        async def poses(source: str) -> None:
+            async for p in ctx.subscribe(topics.end_effector(source)):
+                assert isinstance(p, EndEffectorPose)
+                if p.tracked:
+                    reached(p.x_mm, p.y_mm, p.t)
+
+        async def robots(robot: str) -> None:
+            async for s in ctx.subscribe(topics.robot_state(robot)):
+                assert isinstance(s, RobotState)
+                # Only while attached is a robot's own position known: hobby servos have no
+                # feedback, so a detached arm's state is the last command, not where it is.
+                if s.fault is None and s.attached:
+                    reached(s.ee_x_mm, s.ee_y_mm, s.t)
+
+        async def events() -> None:
+            async for ev in ctx.subscribe(topics.event()):
+                assert isinstance(ev, Event)
+                if ev.name == "goal_rejected" and isinstance(ev.data.get("goal"), str) and core.reject(ev.data["goal"]):
+                    publish()
+
+        async def republish() -> None:
+            while True:
+                await ctx.sleep(self.cfg.republish_s)
+                publish()
+
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(scenes())
+            tg.create_task(events())
+            tg.create_task(republish())
+            if self.cfg.use_fixations:
+                tg.create_task(fixations())
+            if self.cfg.probabilities_model is not None:
+                tg.create_task(probabilities(self.cfg.probabilities_model))
+            if self.cfg.pose_source is not None:
+                tg.create_task(poses(self.cfg.pose_source))
+            if self.cfg.robot is not None:
+                tg.create_task(robots(self.cfg.robot))
