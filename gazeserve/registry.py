@@ -27,6 +27,21 @@ class PluginInfo:
     target: str
 
 
+#: Components registered in-process (embedding, tests); they shadow entry points of the same name.
+_registered: dict[str, type[Component]] = {}
+
+
+def register(name: str, cls: type[Component]) -> None:
+    """Register a component class under ``name`` for this process (no packaging needed)."""
+    if not (isinstance(cls, type) and issubclass(cls, Component)):
+        raise PluginError(f"{cls!r} is not a gazeserve Component")
+    _registered[name] = cls
+
+
+def unregister(name: str) -> None:
+    _registered.pop(name, None)
+
+
 def _entry_points() -> dict[str, EntryPoint]:
     found: dict[str, EntryPoint] = {}
     for group in GROUPS:
@@ -45,10 +60,12 @@ def available() -> list[PluginInfo]:
 
 def load(name: str) -> type[Component]:
     """Import and return the component class registered as ``name``."""
+    if name in _registered:
+        return _registered[name]
     eps = _entry_points()
     ep = eps.get(name)
     if ep is None:
-        known = ", ".join(sorted(eps)) or "none"
+        known = ", ".join(sorted(set(eps) | set(_registered))) or "none"
         raise PluginError(f"unknown plugin {name!r}; installed plugins: {known}")
     try:
         cls = ep.load()

@@ -1,0 +1,69 @@
+"""Running a rig as a process: logging, signals, the bus and the supervisor, with a clean exit.
+
+SIGINT and SIGTERM cancel the main task; the supervisor stops every component (their ``finally:``
+blocks run) and the zenoh session is closed on every path — a zenoh session left open with
+callbacks keeps a process from exiting.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import signal
+import sys
+
+from gazeserve.bus import Bus
+from gazeserve.config import RigConfig
+from gazeserve.supervisor import Supervisor
+from gazeserve.systemd import SystemdNotifier
+
+log = logging.getLogger("gazeserve.daemon")
+
+
+def setup_logging(level: str = "INFO") -> None:
+    """Log to stderr (the journal, under systemd) with the component's logger name."""
+    logging.basicConfig(
+        level=getattr(logging, level.upper(), logging.INFO),
+        format="%(asctime)s %(levelname)-7s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+
+
+async def serve(rig: RigConfig, duration_s: float | None = None) -> None:
+    """Run ``rig`` until SIGINT/SIGTERM (or for ``duration_s``), then shut down cleanly."""
+    loop = asyncio.get_running_loop()
+    main = asyncio.current_task()
+    assert main is not None
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, main.cancel)
+    notifier = SystemdNotifier()
+    bus = Bus.open(rig.zenoh, rig.rig)
+    sup = Supervisor(rig, bus, notifier)
+    try:
+        if duration_s is None:
+            await sup.run()
+        else:
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(duration_s):
+                    await sup.run()
+    except asyncio.CancelledError:
+        log.info("shutting down")
+    finally:
+        notifier.stopping()
+        bus.close()
+        notifier.close()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(Exception):
+                loop.remove_signal_handler(sig)
+    log.info("stopped")
+
+
+def run(rig: RigConfig, duration_s: float | None = None) -> int:
+    """Blocking entry point used by ``gazeserve run``; returns the process exit code."""
+    try:
+        asyncio.run(serve(rig, duration_s))
+    except KeyboardInterrupt:
+        pass
+    return 0

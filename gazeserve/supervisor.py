@@ -1,0 +1,320 @@
+"""The supervisor: runs a rig's components, restarts what crashes or hangs, and shuts down cleanly.
+
+- Every component runs in its own task under one ``TaskGroup``. A crash restarts that component
+  with exponential backoff; its siblings keep running. More than ``crash_loop_limit`` crashes within
+  ``crash_loop_window_s`` marks it ``failed`` (reported, not restarted).
+- Liveliness (ROS 2 meaning): a component that neither beats nor waits on the bus for longer than
+  its lease is reported (``liveliness_lost``), loses its zenoh liveliness token and is restarted.
+- A component that blocks the whole event loop (synchronous code that never yields) is caught by a
+  watchdog thread: it notices the loop has stopped turning, identifies the running component and
+  interrupts it with a signal whose handler raises :class:`LivelinessLost` inside that component
+  only. Meanwhile systemd's WATCHDOG pings, which come from the loop, stop by themselves.
+- Shutdown cancels every component, waits for their ``finally:`` blocks, then closes the bus.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import signal
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+from gazeserve import topics
+from gazeserve.bus import Bus
+from gazeserve.component import Component, ComponentConfig, Context
+from gazeserve.config import ComponentSpec, RigConfig, instantiate_config
+from gazeserve.messages import Health, Scene
+from gazeserve.systemd import SystemdNotifier
+
+log = logging.getLogger("gazeserve.supervisor")
+
+
+class LivelinessLost(Exception):
+    """Raised inside a component that blocked the event loop past its lease."""
+
+
+@dataclass
+class ComponentRuntime:
+    """What the supervisor knows about one component."""
+
+    spec: ComponentSpec
+    cls: type[Component]
+    config: ComponentConfig
+    lease_s: float
+    status: str = "starting"
+    detail: str = ""
+    restarts: int = 0
+    crashes: deque[float] = field(default_factory=deque)
+    ctx: Context | None = None
+    task: asyncio.Task[None] | None = None
+    restart_requested: str | None = None
+    started_at: float = 0.0
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+
+class Supervisor:
+    """Runs the components of a :class:`RigConfig` on one :class:`Bus` until cancelled."""
+
+    def __init__(self, rig: RigConfig, bus: Bus, notifier: SystemdNotifier | None = None) -> None:
+        self.rig = rig
+        self.bus = bus
+        self.settings = rig.supervisor
+        self.notifier = notifier or SystemdNotifier({})
+        self.scene: Scene = rig.scene.to_message(time.monotonic())
+        self.runtimes: dict[str, ComponentRuntime] = {}
+        for spec in rig.components:
+            if not spec.enabled:
+                continue
+            cls, cfg = instantiate_config(spec)
+            self.runtimes[spec.name] = ComponentRuntime(
+                spec, cls, cfg, spec.lease_s or self.settings.liveliness_lease_s
+            )
+        self.ready = asyncio.Event()
+        self._loop_tick = time.monotonic()
+        self._stall_reported: str | None = None
+        self._watch_thread: threading.Thread | None = None
+        self._stop_thread = threading.Event()
+        self._main_thread = threading.main_thread().ident
+        self._prev_sigusr1: Any = None
+        self.loop_stalls = 0
+
+    # --- public --------------------------------------------------------------------------------
+    async def run(self) -> None:
+        """Run until cancelled; on cancellation stop every component and return."""
+        self.bus.serve("status", self._status_query)
+        self.bus.publish(topics.scene(), self.scene)
+        self._install_stall_watch()
+        try:
+            async with asyncio.TaskGroup() as tg:
+                for rt in self.runtimes.values():
+                    rt.task = tg.create_task(self._supervise(rt), name=f"supervise:{rt.name}")
+                tg.create_task(self._watch(), name="supervisor-watch")
+                tg.create_task(self._announce_ready(), name="supervisor-ready")
+        finally:
+            self._remove_stall_watch()
+
+    def summary(self) -> str:
+        """One line: component states and the worst problem."""
+        counts: dict[str, int] = {}
+        for rt in self.runtimes.values():
+            counts[rt.status] = counts.get(rt.status, 0) + 1
+        parts = [f"{n} {s}" for s, n in sorted(counts.items())]
+        bad = [f"{rt.name}: {rt.detail}" for rt in self.runtimes.values() if rt.status in ("error", "failed")]
+        return f"{len(self.runtimes)} components: " + ", ".join(parts) + (f" | {bad[0]}" if bad else "")
+
+    def status(self) -> dict[str, Any]:
+        return {
+            "rig": self.rig.rig,
+            "ready": self.ready.is_set(),
+            "summary": self.summary(),
+            "loop_stalls": self.loop_stalls,
+            "malformed": self.bus.malformed_total,
+            "components": {
+                rt.name: {
+                    "plugin": rt.spec.plugin,
+                    "status": rt.status,
+                    "detail": rt.detail,
+                    "restarts": rt.restarts,
+                }
+                for rt in self.runtimes.values()
+            },
+        }
+
+    # --- per component -------------------------------------------------------------------------
+    def _set(self, rt: ComponentRuntime, status: str, detail: str = "") -> None:
+        rt.status, rt.detail = status, detail
+        try:
+            self.bus.publish(
+                topics.health(rt.name),
+                Health(
+                    t=time.monotonic(),
+                    component=rt.name,
+                    status=status,  # type: ignore[arg-type]
+                    detail=detail,
+                    metrics={"restarts": float(rt.restarts)},
+                ),
+            )
+        except Exception:
+            log.exception("could not publish health of %s", rt.name)
+
+    async def _supervise(self, rt: ComponentRuntime) -> None:
+        s = self.settings
+        while True:
+            ctx = Context(rt.name, self.bus, self.scene, lease_s=rt.lease_s)
+            rt.ctx, rt.restart_requested = ctx, None
+            self.bus.declare_alive(rt.name)
+            self._set(rt, "ok", "running")
+            rt.started_at = time.monotonic()
+            inner = asyncio.create_task(rt.cls(rt.config).run(ctx), name=f"component:{rt.name}")
+            rt.task = inner
+            try:
+                await asyncio.wait({inner})
+            except asyncio.CancelledError:
+                # Shutdown: cancel the component and give its finally: blocks time to run.
+                inner.cancel()
+                with contextlib.suppress(BaseException):
+                    async with asyncio.timeout(s.shutdown_timeout_s):
+                        await asyncio.wait({inner})
+                if not inner.done():
+                    log.error("%s did not stop within %.1f s", rt.name, s.shutdown_timeout_s)
+                self._set(rt, "stopped", "shutdown")
+                raise
+            finally:
+                ctx.close()
+                self.bus.revoke_alive(rt.name)
+
+            if inner.cancelled():
+                if rt.restart_requested is None:
+                    self._set(rt, "stopped", "cancelled")
+                    return
+                why = rt.restart_requested
+            elif inner.exception() is not None:
+                exc = inner.exception()
+                assert exc is not None
+                why = f"{type(exc).__name__}: {exc}"
+                log.error("%s crashed: %s", rt.name, why, exc_info=exc)
+            else:
+                self._set(rt, "stopped", "finished")
+                return
+
+            now = time.monotonic()
+            rt.crashes.append(now)
+            while rt.crashes and now - rt.crashes[0] > s.crash_loop_window_s:
+                rt.crashes.popleft()
+            if len(rt.crashes) > s.crash_loop_limit:
+                self._set(rt, "failed", f"{len(rt.crashes)} crashes in {s.crash_loop_window_s:.0f} s; last: {why}")
+                self.bus.emit_event(rt.name, "failed", rt.detail, {"crashes": len(rt.crashes)})
+                return
+            backoff = min(s.backoff_initial_s * 2 ** (len(rt.crashes) - 1), s.backoff_max_s)
+            self._set(rt, "error", why)
+            self.bus.emit_event(rt.name, "restarting", f"{why}; restart in {backoff:.2f} s", {"backoff_s": backoff})
+            await asyncio.sleep(backoff)
+            rt.restarts += 1
+            self.bus.emit_event(rt.name, "restarted", f"restart #{rt.restarts}", {"restarts": rt.restarts})
+
+    def _lose_liveliness(self, rt: ComponentRuntime, why: str) -> None:
+        if rt.restart_requested is not None:
+            return
+        rt.restart_requested = why
+        log.error("%s: liveliness lost: %s", rt.name, why)
+        self.bus.revoke_alive(rt.name)
+        self.bus.emit_event(rt.name, "liveliness_lost", why, {"lease_s": rt.lease_s})
+
+    # --- supervisor loop -----------------------------------------------------------------------
+    async def _announce_ready(self) -> None:
+        while not all(rt.status in ("ok", "stopped", "failed") for rt in self.runtimes.values()):  # noqa: ASYNC110
+            await asyncio.sleep(0.01)
+        await asyncio.sleep(0)  # let every component reach its first await
+        self.ready.set()
+        self.notifier.ready(self.summary())
+        log.info("ready: %s", self.summary())
+
+    async def _watch(self) -> None:
+        period = 0.05
+        wd = self.notifier.watchdog_interval_s
+        next_wd = 0.0
+        next_health = 0.0
+        while True:
+            await asyncio.sleep(period)
+            now = time.monotonic()
+            self._loop_tick = now
+            for rt in self.runtimes.values():
+                if rt.ctx is None or rt.status != "ok" or rt.task is None or rt.task.done():
+                    continue
+                if not rt.ctx.is_alive(now):
+                    self._lose_liveliness(rt, f"no beat for {now - rt.ctx.last_beat:.2f} s (lease {rt.lease_s:.2f} s)")
+                    rt.task.cancel()
+            if wd is not None and now >= next_wd:
+                # Pinged from the loop itself: a stalled loop stops the pings and systemd acts.
+                self.notifier.watchdog()
+                next_wd = now + wd / 2
+            if now >= next_health:
+                next_health = now + self.settings.health_period_s
+                self.notifier.status(self.summary())
+                self.bus.publish(
+                    topics.health("supervisor"),
+                    Health(
+                        t=now,
+                        component="supervisor",
+                        status="ok",
+                        detail=self.summary(),
+                        metrics={"loop_stalls": float(self.loop_stalls), "malformed": float(self.bus.malformed_total)},
+                    ),
+                )
+
+    async def _status_query(self, request: dict[str, Any]) -> dict[str, Any]:
+        return self.status()
+
+    # --- a stalled event loop --------------------------------------------------------------------
+    def _install_stall_watch(self) -> None:
+        if threading.current_thread().ident == self._main_thread:
+            self._prev_sigusr1 = signal.signal(signal.SIGUSR1, self._on_sigusr1)
+        self._watch_thread = threading.Thread(target=self._stall_watch, name="loop-stall-watch", daemon=True)
+        self._watch_thread.start()
+
+    def _remove_stall_watch(self) -> None:
+        self._stop_thread.set()
+        if self._prev_sigusr1 is not None:
+            signal.signal(signal.SIGUSR1, self._prev_sigusr1)
+            self._prev_sigusr1 = None
+
+    def _culprit(self) -> ComponentRuntime | None:
+        try:
+            task = asyncio.current_task(self.bus.loop)
+        except RuntimeError:
+            return None
+        for rt in self.runtimes.values():
+            if rt.task is task and task is not None:
+                return rt
+        return None
+
+    def _stall_watch(self) -> None:
+        """Thread: notice a loop that stopped turning and interrupt the component that holds it."""
+        s = self.settings
+        while not self._stop_thread.wait(0.05):
+            stalled = time.monotonic() - self._loop_tick
+            if stalled < s.loop_stall_s:
+                self._stall_reported = None
+                continue
+            rt = self._culprit()
+            name = rt.name if rt else "<not a component>"
+            if self._stall_reported != name:
+                self._stall_reported = name
+                self.loop_stalls += 1
+                log.error("event loop stalled for %.2f s in %s", stalled, name)
+            if rt is not None and stalled >= rt.lease_s and rt.restart_requested is None:
+                rt.restart_requested = f"blocked the event loop for {stalled:.2f} s (lease {rt.lease_s:.2f} s)"
+                if self._prev_sigusr1 is not None:
+                    signal.pthread_kill(self._main_thread, signal.SIGUSR1)  # type: ignore[arg-type]
+
+    def _on_sigusr1(self, signum: int, frame: Any) -> None:
+        # Runs on the main thread between bytecodes of whatever holds the loop. Raise only when that
+        # is the stalled component's own task, so the loop machinery is never interrupted.
+        rt = self._culprit()
+        if rt is not None and rt.restart_requested and rt.task is asyncio.current_task(self.bus.loop):
+            why = rt.restart_requested
+            self.bus.loop.call_soon_threadsafe(self._report_blocked, rt.name, why)
+            raise LivelinessLost(why)
+
+    def _report_blocked(self, name: str, why: str) -> None:
+        self.bus.revoke_alive(name)
+        self.bus.emit_event(name, "liveliness_lost", why, {})
+
+
+async def run_rig(rig: RigConfig, bus: Bus, notifier: SystemdNotifier | None = None) -> None:
+    """Run a rig until cancelled, then close the bus (on every path)."""
+    sup = Supervisor(rig, bus, notifier)
+    try:
+        await sup.run()
+    finally:
+        if sup.notifier.enabled:
+            sup.notifier.stopping()
+        bus.close()

@@ -1,0 +1,71 @@
+"""The "gaze as pointer" baseline: the goal nearest the current gaze point is the likely one.
+
+Probabilities are a softmax of ``-d² / (2 σ²)`` over the active goals' plane distances (mm), so a gaze
+point between two goals splits its belief instead of flipping. Samples without plane coordinates or
+below the confidence threshold are ignored; publication is rate-limited.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pydantic import Field
+
+from gazeserve import topics
+from gazeserve.component import Component, ComponentConfig, Context
+from gazeserve.messages import GazeSample, Goal, GoalProbabilities
+
+
+def nearest_goal_probabilities(goals: list[Goal], x_mm: float, y_mm: float, sigma_mm: float) -> list[float]:
+    """Softmax of negative squared distance over ``goals``; uniform for equal distances."""
+    if not goals:
+        return []
+    logits = [-((g.x_mm - x_mm) ** 2 + (g.y_mm - y_mm) ** 2) / (2 * sigma_mm**2) for g in goals]
+    top = max(logits)
+    w = [math.exp(v - top) for v in logits]
+    s = sum(w)
+    return [v / s for v in w]
+
+
+class NearestGoal(Component):
+    """Baseline goal model: the goal nearest the gaze point (softened by σ)."""
+
+    summary = "baseline goal model: goal nearest the current gaze point"
+
+    class Config(ComponentConfig):
+        device: str = Field(default="*", description="gaze device to follow ('*' = any)")
+        sigma_mm: float = Field(default=30.0, gt=0, description="softness of the nearest-goal rule, mm")
+        min_confidence: float = Field(default=0.6, ge=0, le=1)
+        rate_hz: float = Field(default=30.0, gt=0, description="highest publication rate, Hz")
+        model: str = Field(default="nearest-goal", description="model name in the topic and message")
+
+    config: Config
+
+    async def run(self, ctx: Context) -> None:
+        cfg = self.config
+        gaze = ctx.subscribe(topics.gaze(cfg.device), maxsize=64)
+        scene_sub = ctx.subscribe(topics.scene(), maxsize=8)
+        out = topics.goal_probabilities(cfg.model)
+        scene = ctx.scene
+        evidence = 0
+        last_pub = 0.0
+        while True:
+            s: GazeSample = await gaze.recv()
+            for sc in scene_sub.drain_nowait():
+                scene = sc
+            if s.plane_x_mm is None or s.plane_y_mm is None or s.confidence < cfg.min_confidence:
+                continue
+            goals = [g for g in scene.goals if g.active]
+            if not goals:
+                continue
+            evidence += 1
+            if s.t - last_pub < 1.0 / cfg.rate_hz:
+                continue
+            last_pub = s.t
+            probs = nearest_goal_probabilities(goals, s.plane_x_mm, s.plane_y_mm, cfg.sigma_mm)
+            ctx.publish(
+                out,
+                GoalProbabilities(
+                    t=ctx.now(), model=cfg.model, goals=[g.id for g in goals], probabilities=probs, evidence=evidence
+                ),
+            )
