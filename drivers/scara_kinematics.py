@@ -27,10 +27,13 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+from pydantic import BaseModel, ConfigDict, Field
+
 __all__ = [
     "DEFAULT_GEOMETRY",
     "LED_SURFACE_MM",
     "Elbow",
+    "GeometryConfig",
     "ScaraGeometry",
     "UnreachableError",
     "forward",
@@ -216,3 +219,20 @@ def inverse(geom: ScaraGeometry, x_mm: float, y_mm: float, elbow: Elbow | None =
             return servo
         why.append(f"{e} elbow: {reason}")
     raise UnreachableError(f"target ({x_mm:.1f}, {y_mm:.1f}) mm is beyond the servo limits: " + "; ".join(why))
+
+
+class GeometryConfig(BaseModel):
+    """The arm's geometry as a config table (``[components.config.geometry]``); see :class:`ScaraGeometry`."""
+
+    model_config = ConfigDict(extra="forbid")
+    l1_mm: float = Field(default=DEFAULT_GEOMETRY.l1_mm, gt=0)
+    l2_mm: float = Field(default=DEFAULT_GEOMETRY.l2_mm, gt=0)
+    base_x_mm: float = DEFAULT_GEOMETRY.base_x_mm
+    base_y_mm: float = DEFAULT_GEOMETRY.base_y_mm
+    offsets_deg: tuple[float, float] = DEFAULT_GEOMETRY.offsets_deg
+    signs: tuple[Literal[1, -1], Literal[1, -1]] = DEFAULT_GEOMETRY.signs
+    limits_deg: tuple[tuple[float, float], tuple[float, float]] = DEFAULT_GEOMETRY.limits_deg
+
+    def build(self) -> ScaraGeometry:
+        """The validated :class:`ScaraGeometry`."""
+        return ScaraGeometry(**self.model_dump())
