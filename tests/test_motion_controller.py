@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 
 import pytest
@@ -88,9 +89,9 @@ def test_profile_is_velocity_and_acceleration_limited_across_a_goal_switch() -> 
     core.on_queue(GoalQueueState(t=w.t, current="b"))  # switch mid-move
     w.step(400)
     pts = [(c.x_mm, c.y_mm) for c in w.cmds if c.x_mm is not None]
-    vel = [((x1 - x0) / DT, (y1 - y0) / DT) for (x0, y0), (x1, y1) in zip(pts, pts[1:], strict=False)]
+    vel = [((x1 - x0) / DT, (y1 - y0) / DT) for (x0, y0), (x1, y1) in itertools.pairwise(pts)]
     speeds = [math.hypot(*v) for v in vel]
-    accels = [math.dist(v1, v0) / DT for v0, v1 in zip(vel, vel[1:], strict=False)]
+    accels = [math.dist(v1, v0) / DT for v0, v1 in itertools.pairwise(vel)]
     assert max(speeds) <= 120.0 + 1e-6
     assert max(accels) <= 500.0 + 1e-6
     assert max(speeds) > 100.0  # it did get up to speed
@@ -164,7 +165,7 @@ def test_assistance_ramps_with_time_and_confidence() -> None:
     w.step(100)
     mid = [c.assist for c in w.cmds]
     assert mid[0] == 0.0 and max(mid) == pytest.approx(0.5, abs=1e-6)  # (0.7-0.5)/(0.9-0.5)
-    assert all(b >= a - 1e-9 for a, b in zip(mid, mid[1:], strict=False))  # monotone ramp
+    assert all(b >= a - 1e-9 for a, b in itertools.pairwise(mid))  # monotone ramp
     core.on_probabilities(GoalProbabilities(t=0, model="hmm", goals=["a", "b"], probabilities=[0.95, 0.05], evidence=3))
     assert w.step(1)[0].assist == pytest.approx(1.0)
 
@@ -204,7 +205,7 @@ async def test_component_on_bus_gaze_stops_then_estop() -> None:
                 feeding["gaze"] = False
                 t_stop = asyncio.get_running_loop().time()
                 async with asyncio.timeout(3.0):
-                    while (c := await cmds.recv()).mode != "detach":
+                    while (await cmds.recv()).mode != "detach":
                         pass
                 # Generous bound on a shared machine; the core test checks 100 ms in explicit time.
                 assert asyncio.get_running_loop().time() - t_stop < 0.5
@@ -214,7 +215,7 @@ async def test_component_on_bus_gaze_stops_then_estop() -> None:
                         pass
                 bus.publish(topics.emergency_stop(), EmergencyStop(t=0.0, source="test"))
                 async with asyncio.timeout(3.0):
-                    while (c := await cmds.recv()).mode != "detach":
+                    while (await cmds.recv()).mode != "detach":
                         pass
                 await asyncio.sleep(0.2)
                 assert [c.mode for c in cmds.drain_nowait()] == []
