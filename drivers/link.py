@@ -10,6 +10,7 @@ counters, rate and clock-offset estimates. :class:`LinkState` is the shared book
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
 from collections.abc import Awaitable, Callable
@@ -19,7 +20,7 @@ from pydantic import Field
 
 from gazeserve.component import ComponentConfig, Context
 
-__all__ = ["Backoff", "DriverConfig", "LinkLost", "LinkState", "connected", "run_link"]
+__all__ = ["Backoff", "DriverConfig", "LinkLost", "LinkState", "connected", "first_failure", "run_link"]
 
 log = logging.getLogger("gazeserve.drivers.link")
 
@@ -202,3 +203,23 @@ async def _health_loop(ctx: Context, cfg: DriverConfig, state: LinkState) -> Non
     while True:
         await ctx.sleep(cfg.health_period_s)
         ctx.health(state.status, state.detail, **state.metrics())
+
+
+async def first_failure(*aws: Awaitable[None]) -> None:
+    """Run coroutines side by side until one ends; cancel the rest and re-raise its exception.
+
+    Unlike a TaskGroup this raises the failing task's own exception (not an ExceptionGroup), so
+    :func:`run_link` can say why a link ended.
+    """
+    tasks = [asyncio.ensure_future(a) for a in aws]
+    try:
+        done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        for t in done:
+            if not t.cancelled() and t.exception() is not None:
+                raise t.exception()  # type: ignore[misc]
+    finally:
+        for t in tasks:
+            t.cancel()
+        for t in tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t

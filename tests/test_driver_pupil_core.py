@@ -1,0 +1,160 @@
+"""Contract tests: the Pupil Core driver against the Pupil Remote fake replaying a real recording."""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+from pathlib import Path
+
+import pytest
+from gazeserve.drivers.fakes.pupil_remote_fake import PupilDatum, PupilRemoteFake, datums_from_recording
+from gazeserve.drivers.pupil_core import FixationMerger, PupilCore, PupilCoreConfig, plane_mapper
+
+from gazeserve import topics
+from gazeserve.messages import Fixation, GazeSample, Health
+from gazeserve.recordings import read_gaze_recording
+from gazeserve.testing import collect, loopback_bus, running
+
+pytestmark = pytest.mark.timeout(30)
+
+
+@pytest.fixture(scope="module")
+def neon_datums(shared_data: Path) -> list[PupilDatum]:
+    """The Neon demo recording's 200 Hz gaze re-encoded as Pupil Core datums."""
+    return datums_from_recording(read_gaze_recording(shared_data / "neon_demo_recording"), rate_hz=200)
+
+
+def driver_for(fake: PupilRemoteFake, **kw: object) -> PupilCore:
+    return PupilCore(PupilCoreConfig(host="127.0.0.1", port=fake.req_port, **kw))
+
+
+async def wait_health(sub, pred, timeout: float = 5.0) -> Health:
+    async with asyncio.timeout(timeout):
+        while True:
+            h = await sub.recv()
+            if pred(h):
+                return h
+
+
+def check_contract(got: list[GazeSample], fake: PupilRemoteFake) -> float:
+    t_dev = [s.t_device for s in got]
+    assert all(b > a for a, b in itertools.pairwise(t_dev)), "samples out of order"
+    sent = sorted(t for t in fake.truth if t_dev[0] <= t <= t_dev[-1])
+    assert sent == t_dev, f"lost {len(sent) - len(t_dev)} samples"
+    errors = [abs(s.t - fake.truth[s.t_device]) for s in got]
+    assert max(errors) < 0.002, f"host time error up to {max(errors) * 1e3:.3f} ms"
+    return max(errors)
+
+
+async def test_gaze_in_host_time_without_loss_at_200hz(neon_datums: list[PupilDatum]) -> None:
+    fake = PupilRemoteFake(neon_datums)
+    assert 190 < 1 / (neon_datums[1].t - neon_datums[0].t) < 210
+    async with fake, loopback_bus() as bus:
+        sub = bus.subscribe(topics.gaze("pupil"), maxsize=4096)
+        health = bus.subscribe(topics.health("eyes"), maxsize=256)
+        async with running(driver_for(fake, fixations=False), bus, "eyes"):
+            got = await collect(sub, 400, timeout=6)
+            h = await wait_health(health, lambda h: h.metrics.get("samples", 0) >= 300)
+    check_contract(got, fake)
+    assert all(s.space == "scene_norm" and s.gaze3d_mm is not None for s in got)
+    assert h.status == "ok"
+    assert 190 < h.metrics["rate_hz"] < 210
+    assert h.metrics["clock_offset_s"] == pytest.approx(fake.clock_offset_s, abs=0.001)
+    assert 0 < h.metrics["clock_rtt_s"] < 0.05
+
+
+async def test_fixations_are_merged_by_id(neon_datums: list[PupilDatum]) -> None:
+    fake = PupilRemoteFake(neon_datums)
+    async with fake, loopback_bus() as bus:
+        fix = bus.subscribe(topics.fixation("pupil"), maxsize=1024)
+        async with running(driver_for(fake), bus, "eyes"):
+            got: list[Fixation] = []
+            async with asyncio.timeout(8):
+                while sum(f.status == "closed" for f in got) < 3:
+                    got.append(await fix.recv())
+    sent_ids = [d["id"] for d in fake.fixations_sent]
+    assert len(sent_ids) > len(set(sent_ids)), "the fake must re-publish ids (else the test proves nothing)"
+    by_id: dict[int, list[Fixation]] = {}
+    for f in got:
+        by_id.setdefault(f.id, []).append(f)
+    closed = [fs for fs in by_id.values() if fs[-1].status == "closed"]
+    assert len(closed) >= 3
+    for fs in closed:
+        assert [f.status for f in fs] in (["open", "closed"], ["closed"])  # one per id, not one per frame
+        final = fs[-1]
+        datums = [d for d in fake.fixations_sent if d["id"] == final.id]
+        if fs[0].status == "open":  # an id seen from its start: span covers every re-publication
+            first, last = datums[0], datums[-1]
+            assert final.start_t == pytest.approx(fake.truth[first["timestamp"]], abs=0.002)
+            end_dev = last["timestamp"] + last["duration"] / 1000.0
+            assert final.end_t == pytest.approx(end_dev - fake.clock_offset_s, abs=0.002)
+            assert final.duration_ms >= 300.0 - 1.0
+    assert all(f.method.startswith("pupil") for f in got)
+
+
+async def test_surface_gaze_goes_to_the_plane(neon_datums: list[PupilDatum]) -> None:
+    fake = PupilRemoteFake(neon_datums, surface="table")
+    async with fake, loopback_bus() as bus:
+        sub = bus.subscribe(topics.gaze("pupil"), maxsize=4096)
+        async with running(driver_for(fake, surface="table", fixations=False), bus):
+            got = await collect(sub, 100, timeout=6)
+    to_plane = plane_mapper()
+    assert all(s.space == "surface_norm" and s.plane_x_mm is not None for s in got)
+    for s in got:
+        px, py = to_plane(s.x, s.y)
+        assert (s.plane_x_mm, s.plane_y_mm) == pytest.approx((px, py))
+    check_contract(got, fake)
+    # The thesis mapping at the surface centre: X = 0, Y = 43 + 140.
+    assert to_plane(0.5, 0.5) == pytest.approx((0.0, 183.0), abs=1.0)
+
+
+async def test_fake_killed_and_restarted_driver_reconnects(neon_datums: list[PupilDatum]) -> None:
+    fake = PupilRemoteFake(neon_datums)
+    async with fake, loopback_bus() as bus:
+        sub = bus.subscribe(topics.gaze("pupil"), maxsize=4096)
+        health = bus.subscribe(topics.health("eyes"), maxsize=256)
+        cfg = dict(fixations=False, deadline_s=0.2, connect_timeout_s=0.3, reconnect_initial_s=0.05)
+        async with running(driver_for(fake, **cfg), bus, "eyes"):
+            await collect(sub, 20)
+            await fake.stop()
+            lost = await wait_health(health, lambda h: h.status == "degraded" and "lost" in h.detail)
+            await fake.start()
+            back = await wait_health(health, lambda h: h.status == "ok" and "reconnected" in h.detail)
+            sub.drain_nowait()
+            after = await collect(sub, 100)
+    assert "did not answer" in lost.detail
+    assert back.metrics["reconnects"] >= 1
+    check_contract(after, fake)
+
+
+async def test_malformed_messages_are_counted_not_fatal(neon_datums: list[PupilDatum]) -> None:
+    fake = PupilRemoteFake(neon_datums)
+    async with fake, loopback_bus() as bus:
+        sub = bus.subscribe(topics.gaze("pupil"), maxsize=4096)
+        health = bus.subscribe(topics.health("eyes"), maxsize=256)
+        async with running(driver_for(fake, fixations=False, health_period_s=0.1), bus, "eyes"):
+            await collect(sub, 10)
+            for kind in ("bad_msgpack", "one_frame", "bad_fields", "nan"):
+                fake.inject(kind, 2)
+            h = await wait_health(health, lambda h: h.metrics.get("malformed", 0) >= 8)
+            sub.drain_nowait()
+            got = await collect(sub, 50)
+    assert h.status == "ok" and fake.malformed_sent == 8
+    check_contract(got, fake)
+
+
+def test_merger_closes_on_new_id_and_on_silence() -> None:
+    m = FixationMerger(close_after_s=0.1)
+
+    def datum(fid: int, ts: float) -> dict[str, object]:
+        return {"id": fid, "timestamp": ts, "duration": 300.0, "norm_pos": [0.4, 0.6], "dispersion": 1.0}
+
+    assert [s for s, _ in m.add(datum(7, 10.0), now=0.0)] == ["open"]
+    assert m.add(datum(7, 10.033), now=0.033) == []
+    out = m.add(datum(8, 11.0), now=0.5)
+    assert [(s, f.id) for s, f in out] == [("closed", 7), ("open", 8)]
+    assert out[0][1].start == 10.0 and out[0][1].end == pytest.approx(10.333)
+    assert m.add(datum(7, 10.066), now=0.51) == []  # a late frame of a closed fixation is ignored
+    assert [(s, f.id) for s, f in m.expire(now=0.7)] == [("closed", 8)]
+    with pytest.raises(ValueError):
+        m.add({"id": "x", "timestamp": 1.0, "duration": 1.0, "norm_pos": [0, 0]}, now=1.0)
