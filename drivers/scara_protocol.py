@@ -28,11 +28,14 @@ Board → host
 ``<seq> ST <att> <s1> <s2> <deadman_ms> <errs>``  status: attached 0/1, current servo angles,
                                                   deadman interval, frames rejected so far
 ``<seq> ER <code>``                               error: ``RANGE`` (angle out of 0..180),
-                                                  ``NOTATT`` (M while detached), ``BADCMD``,
-                                                  ``BADARG``
+                                                  ``NOTATT`` (M while detached), ``BADARG``
+                                                  (W outside 50..5000)
 ``0 EV BOOT``                                     the board (re)started: servos detached
 ``0 EV DEADMAN``                                  no frame within the deadman interval: detached
 ===============================================  ==============================================
+
+A frame with a bad checksum, an unknown verb or the wrong number of arguments is counted by the
+receiver (``errs`` in ``ST``) and not answered; the sender notices the missing acknowledgement.
 
 The board-side deadman: any valid frame from the host feeds it; when it expires while attached the
 board detaches on its own and says ``EV DEADMAN``. The host driver keeps it fed (``K`` when it has
@@ -67,7 +70,7 @@ __all__ = [
 MAX_FRAME = 64
 DEADMAN_MIN_MS = 50
 DEADMAN_MAX_MS = 5000
-ERROR_CODES = ("RANGE", "NOTATT", "BADCMD", "BADARG")
+ERROR_CODES = ("RANGE", "NOTATT", "BADARG")
 HOST_VERBS = {"A": 2, "M": 2, "D": 0, "S": 0, "K": 0, "W": 1}
 BOARD_VERBS = {"OK": 0, "ST": 5, "ER": 1, "EV": 1}
 

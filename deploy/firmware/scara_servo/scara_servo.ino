@@ -7,8 +7,8 @@
 //
 //   host -> board:  A s1 s2 (attach at angles)  M s1 s2 (move)  D (detach)  S (status)
 //                   K (keep-alive)  W ms (deadman interval, 50..5000)
-//   board -> host:  OK | ST att s1 s2 deadman_ms errs | ER RANGE|NOTATT|BADCMD|BADARG
-//                   0 EV BOOT | 0 EV DEADMAN
+//   board -> host:  OK | ST att s1 s2 deadman_ms errs | ER RANGE|NOTATT|BADARG
+//                   0 EV BOOT | 0 EV DEADMAN   (unknown verbs and bad frames: counted, no reply)
 //
 // Angles are servo degrees 0.0..180.0 (one decimal), written as microseconds for 0.1 deg
 // resolution. The servos are only powered (attached) between A and D. The deadman: any valid
@@ -136,7 +136,7 @@ static void handle(char *payload) {
     deadmanMs = (unsigned long)ms;
     reply(seq, "OK");
   } else {
-    reply(seq, "ER BADCMD");
+    badFrames++;  // unknown verb or wrong argument count: counted, not answered (as the host parser does)
   }
 }
 
