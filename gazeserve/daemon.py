@@ -62,8 +62,10 @@ async def serve(rig: RigConfig, duration_s: float | None = None) -> None:
 
 def run(rig: RigConfig, duration_s: float | None = None) -> int:
     """Blocking entry point used by ``gazeserve run``; returns the process exit code."""
+    from gazeserve.eventloop import run as run_loop
+
     try:
-        asyncio.run(serve(rig, duration_s))
+        run_loop(serve(rig, duration_s))
     except KeyboardInterrupt:
         pass
     return 0

@@ -1,0 +1,313 @@
+"""``gazeserve bench bus``: latency and loss-free rate of the typed bus against raw zenoh.
+
+Four set-ups, each measured the same way with the same ~235-byte payload (a full ``GazeSample``):
+``raw`` puts pre-encoded bytes and reads them in the zenoh callback (no gazeserve layer at all);
+``gazeserve`` encodes a message, publishes through :class:`~gazeserve.bus.Bus`, and a coroutine
+receives it through a :class:`~gazeserve.bus.Subscription` (hand-off into asyncio, msgpack decode and
+pydantic validation included). Each runs in one process and between two processes on loopback.
+
+Latency is one-way: the sender stamps ``time.monotonic()`` (one clock for every process on a host)
+and the receiver subtracts it on arrival, at a light load (``--latency-rate``). The loss-free rate
+is the highest offered rate at which every one of ``--count`` messages arrived.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import struct
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+HELP = "bus latency (p50/p99) and loss-free rate, gazeserve vs raw zenoh, in one and two processes"
+KEY = "gazeserve/bench/gaze/bench"
+RATES = (25_000, 50_000, 100_000, 200_000, 400_000, 800_000)
+
+
+def _sample(t: float) -> Any:
+    from gazeserve.messages import GazeSample
+
+    return GazeSample(
+        t=t, device="bench-eye-0", t_device=12345.678, x=0.51234, y=0.43321, space="surface_norm",
+        confidence=0.97, plane_x_mm=12.3456, plane_y_mm=200.1234, gaze3d_mm=(1.0, 2.0, 300.0), pupil_diameter_mm=3.4,
+    )  # fmt: skip
+
+
+def _raw_payload() -> bytearray:
+    from gazeserve.wire import encode
+
+    body = encode(_sample(0.0))
+    return bytearray(struct.pack("<d", 0.0) + body[8:])  # first 8 bytes carry the send time
+
+
+def _settings(port: int, listen: bool) -> Any:
+    from gazeserve.zenoh_config import ZenohSettings
+
+    ep = f"tcp/127.0.0.1:{port}"
+    return ZenohSettings(listen=[ep]) if listen else ZenohSettings(listen=[], connect=[ep])
+
+
+# --- senders ---------------------------------------------------------------------------------------
+def _pace(i: int, t0: float, rate: float) -> None:
+    """Sleep until message ``i`` is due; below 1 ms ahead it sends at once (bursts at high rates)."""
+    due = t0 + i / rate
+    now = time.monotonic()
+    if due - now > 0.0005:
+        time.sleep(due - now)
+
+
+def _every(rate: float) -> int:
+    """Check the pace every message at light load (latency), every 64 at high rates."""
+    return 1 if rate <= 10_000 else 64
+
+
+def send_raw(session: Any, n: int, rate: float) -> None:
+    import zenoh
+
+    pub = session.declare_publisher(KEY, congestion_control=zenoh.CongestionControl.BLOCK)
+    buf = _raw_payload()
+    every = _every(rate)
+    t0 = time.monotonic()
+    for i in range(n):
+        if i % every == 0:
+            _pace(i, t0, rate)
+        struct.pack_into("<d", buf, 0, time.monotonic())
+        pub.put(bytes(buf))
+    pub.undeclare()
+
+
+def send_gazeserve_sync(bus: Any, n: int, rate: float) -> None:
+    import zenoh
+
+    from gazeserve import topics
+    from gazeserve.wire import encoding_for
+
+    topic = topics.gaze("bench")
+    # Both layers' senders block rather than drop under load, so a loss is a receiver's loss.
+
+    pub = bus.session.declare_publisher(
+        bus.key(topic), encoding=zenoh.Encoding(encoding_for(topic.type)),
+        congestion_control=zenoh.CongestionControl.BLOCK,
+    )  # fmt: skip
+    bus._publishers[bus.key(topic)] = pub
+    every = _every(rate)
+    t0 = time.monotonic()
+    for i in range(n):
+        if i % every == 0:
+            _pace(i, t0, rate)
+        bus.publish(topic, _sample(time.monotonic()))
+
+
+# --- receivers -------------------------------------------------------------------------------------
+class RawReceiver:
+    """Counts and timestamps raw samples in the zenoh callback."""
+
+    def __init__(self, session: Any) -> None:
+        self.lat: list[float] = []
+        self.count = 0
+        self.first: float | None = None
+        self.last = 0.0
+        self.sub = session.declare_subscriber(KEY, self._cb)
+
+    def _cb(self, s: Any) -> None:
+        now = time.monotonic()
+        (t,) = struct.unpack_from("<d", s.payload.to_bytes(), 0)
+        self.lat.append(now - t)
+        self.count += 1
+        if self.first is None:
+            self.first = now
+        self.last = now
+
+    def close(self) -> None:
+        self.sub.undeclare()
+
+
+async def _gs_receive(bus: Any, n: int, timeout: float, lat: list[float], span: list[float]) -> int:
+    from gazeserve import topics
+
+    sub = bus.subscribe(topics.gaze("bench"), maxsize=1 << 16, owner="bench")
+    got = 0
+    try:
+        async with asyncio.timeout(timeout):
+            while got < n:
+                first = await sub.recv()
+                batch = [first, *sub.drain_nowait()]
+                now = time.monotonic()
+                if not span:
+                    span.append(now)
+                for m in batch:
+                    lat.append(now - m.t)
+                got += len(batch)
+    except TimeoutError:
+        pass
+    finally:
+        span.append(time.monotonic())
+        sub.close()
+    return got
+
+
+# --- one measurement -------------------------------------------------------------------------------
+def _child(args: list[str]) -> subprocess.Popen[bytes]:
+    return subprocess.Popen([sys.executable, "-m", "gazeserve.bench.bus", "--child", *args])
+
+
+def measure(
+    layer: str, where: str, n: int, rate: float, timeout: float, loop: str = "asyncio"
+) -> tuple[int, list[float], float]:
+    """Send ``n`` messages at ``rate``; return (received, latencies in s, achieved rate in msg/s).
+
+    ``loop`` picks the receiver's event loop for the gazeserve layer: ``asyncio`` or ``uvloop``.
+    """
+    from gazeserve.eventloop import run as run_loop
+    from gazeserve.testing import free_port
+
+    port = free_port()
+    if layer == "raw":
+        import zenoh
+
+        from gazeserve.zenoh_config import build_zenoh_config
+
+        session = zenoh.open(build_zenoh_config(_settings(port, True)))
+        rx = RawReceiver(session)
+        try:
+            if where == "in-process":
+                th = threading.Thread(target=send_raw, args=(session, n, rate))
+                time.sleep(0.1)
+                th.start()
+                th.join()
+            else:
+                proc = _child(["raw", str(port), str(n), str(rate)])
+                proc.wait(timeout=timeout + 10)
+            end = time.monotonic() + timeout
+            while rx.count < n and time.monotonic() < end:
+                time.sleep(0.01)
+            achieved = rx.count / max(rx.last - (rx.first or rx.last), 1e-9)
+            return rx.count, rx.lat, achieved
+        finally:
+            rx.close()
+            session.close()
+
+    async def run() -> tuple[int, list[float], float]:
+        from gazeserve.bus import Bus
+
+        bus = Bus.open(_settings(port, True), "bench")
+        lat: list[float] = []
+        span: list[float] = []
+        try:
+            recv = asyncio.create_task(_gs_receive(bus, n, timeout + n / rate, lat, span))
+            await asyncio.sleep(0.1)
+            if where == "in-process":
+                # A sender thread: the loop is left to the receiver, as in a daemon where a driver
+                # thread or another process produces.
+                sender = Bus(bus.session, "bench")
+                await asyncio.to_thread(send_gazeserve_sync, sender, n, rate)
+            else:
+                proc = _child(["gazeserve", str(port), str(n), str(rate)])
+                await asyncio.to_thread(proc.wait, timeout + 10)
+            got = await recv
+            return got, lat, got / max(span[-1] - span[0], 1e-9) if len(span) > 1 else 0.0
+        finally:
+            bus.close()
+
+    return run_loop(run(), loop)
+
+
+def _child_main(argv: list[str]) -> int:
+    layer, port, n, rate = argv[0], int(argv[1]), int(argv[2]), float(argv[3])
+    time.sleep(0.3)  # let the link come up before the first put
+    if layer == "raw":
+        import zenoh
+
+        from gazeserve.zenoh_config import build_zenoh_config
+
+        s = zenoh.open(build_zenoh_config(_settings(port, False)))
+        time.sleep(0.3)
+        send_raw(s, n, rate)
+        time.sleep(0.2)
+        s.close()
+        return 0
+
+    async def run() -> None:
+        from gazeserve.bus import Bus
+
+        bus = Bus.open(_settings(port, False), "bench")
+        await asyncio.sleep(0.3)
+        try:
+            send_gazeserve_sync(bus, n, rate)
+            await asyncio.sleep(0.2)
+        finally:
+            bus.close()
+
+    asyncio.run(run())
+    return 0
+
+
+# --- CLI -------------------------------------------------------------------------------------------
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--latency-rate", type=float, default=1000.0, help="offered rate for latency, msg/s")
+    p.add_argument("--latency-count", type=int, default=2000)
+    p.add_argument("--count", type=int, default=100_000, help="messages per throughput step")
+    p.add_argument("--max-rate", type=float, default=800_000, help="highest rate to try, msg/s")
+    p.add_argument("--json", help="also write the figures to this file")
+
+
+def main(args: argparse.Namespace) -> int:
+    from gazeserve.eventloop import available_loops
+
+    rows: list[dict[str, Any]] = []
+    setups = [("raw", "-")] + [("gazeserve", lp) for lp in available_loops()]
+    for where in ("in-process", "two-process"):
+        for layer, loop in setups:
+            got, lat, _ = measure(layer, where, args.latency_count, args.latency_rate, timeout=5.0, loop=loop)
+            a = np.asarray(lat[50:]) * 1e6  # skip the link's warm-up
+            row: dict[str, Any] = {
+                "layer": layer,
+                "loop": loop,
+                "where": where,
+                "p50_us": float(np.percentile(a, 50)) if a.size else float("nan"),
+                "p99_us": float(np.percentile(a, 99)) if a.size else float("nan"),
+                "latency_lost": args.latency_count - got,
+            }
+            best = 0.0
+            for rate in [r for r in RATES if r <= args.max_rate]:
+                got, _, achieved = measure(layer, where, args.count, rate, timeout=3.0, loop=loop)
+                print(
+                    f"  {layer:<9} {loop:<7} {where:<11} offered {rate:>7}/s: {got}/{args.count} received,"
+                    f" {achieved:,.0f} msg/s achieved",
+                    file=sys.stderr,
+                )
+                if got < args.count:
+                    break
+                best = max(best, min(float(rate), achieved))
+                if achieved < 0.8 * rate:
+                    break  # the sender cannot offer more: this is the ceiling
+            row["loss_free_rate"] = best
+            rows.append(row)
+    size = len(_raw_payload())
+    print(f"\ngazeserve bench bus — {size}-byte messages, loopback\n")
+    print(f"{'layer':<10} {'loop':<8} {'where':<12} {'p50 µs':>8} {'p99 µs':>8} {'p50/raw':>8} {'loss-free msg/s':>16}")
+    for r in rows:
+        raw = next(x for x in rows if x["layer"] == "raw" and x["where"] == r["where"])
+        r["p50_vs_raw"] = r["p50_us"] / raw["p50_us"]
+        print(
+            f"{r['layer']:<10} {r['loop']:<8} {r['where']:<12} {r['p50_us']:>8.1f} {r['p99_us']:>8.1f}"
+            f" {r['p50_vs_raw']:>7.2f}× {r['loss_free_rate']:>16,.0f}"
+        )
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"message_bytes": size, "rows": rows}, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "--child":
+        sys.exit(_child_main(sys.argv[2:]))
+    ap = argparse.ArgumentParser()
+    add_arguments(ap)
+    sys.exit(main(ap.parse_args()))
