@@ -1,0 +1,114 @@
+"""The thin async loop every goal-model component shares.
+
+A goal component owns one online model for the scene's current goals. It listens to the scene
+(rebuilding the model when the goal set changes) and to its evidence topics, hands each message to
+the model, and publishes :class:`GoalProbabilities` on ``goal/probabilities/<model_name>`` after
+every message that changed the answer — plus once at start and after every scene change, so a
+subscriber always has the prior.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from gazeserve.pipelines.goals.model_file import ModelFileError
+
+from gazeserve import topics
+from gazeserve.component import Component, ComponentConfig, Context
+from gazeserve.messages import GoalProbabilities, Scene
+
+log = logging.getLogger("gazeserve.pipelines.goals")
+
+
+class GoalModelConfig(ComponentConfig):
+    """Settings shared by goal-model components."""
+
+    #: published on ``goal/probabilities/<model_name>``
+    model_name: str = "goal"
+    #: prior weights by goal id (normalised; missing goals get the mean weight); None = uniform
+    prior: dict[str, float] | None = None
+
+
+class GoalModelComponent(Component):
+    """Base: subclasses say which topics feed them and how to build and feed the online model."""
+
+    config: GoalModelConfig
+
+    def make_online(self, goals: Sequence[str]) -> Any:
+        """The online model for ``goals``; raise :class:`ModelFileError` when it cannot serve them."""
+        raise NotImplementedError
+
+    def evidence_topics(self) -> list[topics.Topic[Any]]:
+        raise NotImplementedError
+
+    def feed(self, online: Any, msg: Any) -> np.ndarray | None:
+        """Give ``msg`` to the model; return new probabilities or None when unchanged."""
+        return online.update(msg)
+
+    async def run(self, ctx: Context) -> None:
+        self._ctx = ctx
+        self._online: Any = None
+        self._set_goals(ctx, ctx.scene)
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(self._scene_loop(ctx))
+            for topic in self.evidence_topics():
+                tg.create_task(self._evidence_loop(ctx, topic))
+
+    def on_scene(self, online: Any, scene: Scene) -> None:
+        """A new scene with the same goal ids (e.g. moved goals); default: nothing to do."""
+
+    def _set_goals(self, ctx: Context, scene: Scene) -> None:
+        self.scene = scene
+        goals = [g.id for g in scene.goals]
+        if self._online is not None and list(self._online.goals) == goals:
+            self.on_scene(self._online, scene)
+            return
+        try:
+            self._online = self.make_online(goals) if goals else None
+        except (ModelFileError, ValueError) as e:
+            # A scene this model cannot serve: say so loudly, stay up, wait for a scene it can.
+            self._online = None
+            ctx.log.error("%s: %s", self.config.model_name, e)
+            ctx.event("goal_model_mismatch", str(e), model=self.config.model_name, goals=goals)
+            ctx.health("degraded", str(e))
+            return
+        if self._online is not None:
+            self._publish(ctx, self._online.probabilities())
+            ctx.health("ok", f"{len(goals)} goals")
+
+    async def _scene_loop(self, ctx: Context) -> None:
+        sub = ctx.subscribe(topics.scene())
+        async for scene in sub:
+            self._set_goals(ctx, scene)
+
+    async def _evidence_loop(self, ctx: Context, topic: topics.Topic[Any]) -> None:
+        sub = ctx.subscribe(topic, maxsize=1024)
+        async for msg in sub:
+            online = self._online
+            if online is None:
+                continue
+            try:
+                p = self.feed(online, msg)
+            except (ValueError, FloatingPointError) as e:  # malformed evidence must not kill the model
+                ctx.log.warning("%s: ignored %s: %s", self.config.model_name, type(msg).__name__, e)
+                continue
+            if p is not None:
+                self._publish(ctx, p)
+
+    def _publish(self, ctx: Context, p: np.ndarray) -> None:
+        online = self._online
+        probs = [float(x) for x in p]
+        s = sum(probs)
+        probs = [x / s for x in probs] if s > 0 else [1.0 / len(probs)] * len(probs)
+        msg = GoalProbabilities(
+            t=ctx.now(),
+            model=self.config.model_name,
+            goals=list(online.goals),
+            probabilities=probs,
+            evidence=int(online.evidence),
+        )
+        ctx.publish(topics.goal_probabilities(self.config.model_name), msg)
