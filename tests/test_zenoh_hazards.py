@@ -58,10 +58,12 @@ def test_put_to_a_full_same_session_fifo_blocks_the_publisher() -> None:
 
 
 def test_our_session_overrides_listen_scouting_and_timestamping() -> None:
-    # zenoh leaves these unset in a fresh Config (its runtime defaults then apply: every interface,
-    # multicast scouting on, no timestamps), so gazeserve always sets all three explicitly.
-    for key in ("listen/endpoints", "scouting/multicast/enabled", "timestamping/enabled"):
-        assert json.loads(zenoh.Config().get_json(key)) is None
+    # zenoh's default peer listens on every interface; scouting and timestamping are left unset
+    # (the runtime defaults then apply: multicast on, no timestamps). gazeserve sets all three.
+    default = zenoh.Config()
+    assert json.loads(default.get_json("listen/endpoints"))["peer"] == ["tcp/[::]:0"]
+    for key in ("scouting/multicast/enabled", "timestamping/enabled"):
+        assert json.loads(default.get_json(key)) is None
     ours = build_zenoh_config(ZenohSettings())
     assert json.loads(ours.get_json("scouting/multicast/enabled")) is False
     assert json.loads(ours.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
