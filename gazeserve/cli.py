@@ -78,7 +78,11 @@ def cmd_check(args: argparse.Namespace) -> int:
 # --- plugins ---------------------------------------------------------------------------------------
 def _describe_field(name: str, f: Any) -> str:
     ann = getattr(f.annotation, "__name__", None) or str(f.annotation).replace("typing.", "")
-    default = "required" if f.is_required() else f"default {f.get_default(call_default_factory=True)!r}"
+    if f.is_required():
+        default = "required"
+    else:
+        text = repr(f.get_default(call_default_factory=True))
+        default = "default " + (text if len(text) <= 60 else text[:57] + "…")
     desc = f" — {f.description}" if f.description else ""
     return f"      {name}: {ann} ({default}){desc}"
 
@@ -126,11 +130,12 @@ def cmd_echo(args: argparse.Namespace) -> int:
                 if args.raw:
                     data: Any = unpack(payload)
                 else:
-                    data = decode_any(payload).model_dump(mode="json")
-                    data = {"kind": decode_any(payload).KIND, **data}
-                print(json.dumps({"key": k, **data}) if args.json else f"{k}: {data}", flush=True)
+                    msg = decode_any(payload)
+                    data = {"kind": msg.KIND, **msg.model_dump(mode="json")}
             except DecodeError as e:
                 print(f"{k}: MALFORMED: {e}", file=sys.stderr, flush=True)
+                continue
+            print(json.dumps({"key": k, **data}) if args.json else f"{k}: {data}", flush=True)
             n += 1
     except KeyboardInterrupt:
         pass
