@@ -1,0 +1,168 @@
+"""Camera marker tracker: a top camera → end-effector position on the robot plane, at camera rate.
+
+OpenCV captures from a device index (``"0"``), a URL (``rtsp://…``, ``http://…``) or a file
+(a video, or an image sequence like ``frames/f_%03d.png``). Capture *and* the vision work of
+:mod:`gazeserve.drivers.marker_vision` run on one thread (both block and cost milliseconds), and each
+result is handed to the asyncio loop, which publishes :class:`EndEffectorPose` on
+``topics.end_effector(name)``: ``tracked=False`` with the last good position when the marker is lost
+(nothing is published before the first good position). A device that fails to open or stops
+delivering frames is reported in health and reopened with backoff; a file ends (or loops).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import threading
+import time
+
+import cv2
+from gazeserve.drivers.marker_vision import MarkerObservation, MarkerVision, MarkerVisionConfig
+from pydantic import Field
+
+from gazeserve import topics
+from gazeserve.component import Component, ComponentConfig, Context
+from gazeserve.messages import EndEffectorPose
+
+__all__ = ["MarkerTracker", "MarkerTrackerConfig"]
+
+
+class MarkerTrackerConfig(ComponentConfig):
+    """Marker tracker settings."""
+
+    #: Source name in the topic key ``end_effector/<name>``.
+    name: str = "camera"
+    #: OpenCV source: a device index ("0"), a URL or a file path / image-sequence pattern.
+    device: str = "0"
+    #: Pace a file to this frame rate, Hz (None: as fast as it decodes; devices pace themselves).
+    fps: float | None = Field(default=None, gt=0)
+    #: Start a file again at its end.
+    loop: bool = False
+    width: int | None = Field(default=None, gt=0)
+    height: int | None = Field(default=None, gt=0)
+    vision: MarkerVisionConfig = Field(default_factory=MarkerVisionConfig)
+    reopen_initial_s: float = Field(default=0.5, gt=0)
+    reopen_max_s: float = Field(default=5.0, gt=0)
+
+
+class MarkerTracker(Component):
+    """Top-camera tracker of the end-effector's colour marker (AprilTag-calibrated plane)."""
+
+    Config = MarkerTrackerConfig
+    summary = "Camera marker tracker: AprilTag plane homography + HSV marker, parallax-corrected, mm"
+
+    def __init__(self, config: MarkerTrackerConfig | None = None) -> None:
+        super().__init__(config)
+        self.cfg: MarkerTrackerConfig = self.config  # type: ignore[assignment]
+        self.vision = MarkerVision(self.cfg.vision)
+        self.status = "starting"
+        self.detail = ""
+        self.ended = False
+
+    def _source(self) -> int | str:
+        d = self.cfg.device
+        return int(d) if d.isdigit() else d
+
+    def _capture_loop(self, loop: asyncio.AbstractEventLoop, queue: asyncio.Queue, stop: threading.Event) -> None:
+        cfg = self.cfg
+        backoff = cfg.reopen_initial_s
+        is_file = not cfg.device.isdigit() and "://" not in cfg.device
+
+        def hand(obs: MarkerObservation | None) -> None:
+            def put() -> None:
+                if queue.full():
+                    queue.get_nowait()  # newest matters: drop the oldest observation
+                queue.put_nowait(obs)
+
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(put)
+
+        while not stop.is_set():
+            cap = cv2.VideoCapture(self._source())
+            if cfg.width:
+                cap.set(cv2.CAP_PROP_FRAME_WIDTH, cfg.width)
+            if cfg.height:
+                cap.set(cv2.CAP_PROP_FRAME_HEIGHT, cfg.height)
+            if not cap.isOpened():
+                self.status, self.detail = "degraded", f"cannot open {cfg.device}; retrying in {backoff:.1f} s"
+                cap.release()
+                stop.wait(backoff)
+                backoff = min(backoff * 2, cfg.reopen_max_s)
+                continue
+            self.status, self.detail = "ok", f"capturing {cfg.device}"
+            backoff = cfg.reopen_initial_s
+            period = 1.0 / cfg.fps if cfg.fps else 0.0
+            next_t = time.monotonic()
+            try:
+                while not stop.is_set():
+                    ok, frame = cap.read()
+                    t = time.monotonic()
+                    if not ok or frame is None:
+                        break
+                    hand(self.vision.process(frame, t))
+                    if period:
+                        next_t += period
+                        stop.wait(max(0.0, next_t - time.monotonic()))
+            finally:
+                cap.release()
+            if stop.is_set():
+                return
+            if is_file and not cfg.loop:
+                self.status, self.detail = "stopped", f"{cfg.device}: end of file"
+                self.ended = True
+                hand(None)
+                return
+            if not is_file:
+                self.status, self.detail = "degraded", f"{cfg.device} stopped delivering frames; reopening"
+                stop.wait(backoff)
+                backoff = min(backoff * 2, cfg.reopen_max_s)
+
+    async def run(self, ctx: Context) -> None:
+        cfg = self.cfg
+        topic = topics.end_effector(cfg.name)
+        queue: asyncio.Queue[MarkerObservation | None] = asyncio.Queue(maxsize=4)
+        stop = threading.Event()
+        thread = threading.Thread(
+            target=self._capture_loop,
+            args=(asyncio.get_running_loop(), queue, stop),
+            name="marker-capture",
+            daemon=True,
+        )
+        thread.start()
+        frames = tracked = 0
+        last_health = 0.0
+        try:
+            while True:
+                try:
+                    with ctx.idle():
+                        obs = await asyncio.wait_for(queue.get(), timeout=1.0)
+                except TimeoutError:
+                    obs = None
+                    if not self.ended:
+                        ctx.health(self.status if self.status != "ok" else "degraded", self.detail or "no frames")
+                        continue
+                if obs is None:
+                    if self.ended:
+                        ctx.health("stopped", self.detail)
+                        await ctx.sleep(3600.0)  # a finished file: stay up, idle, until cancelled
+                    continue
+                frames += 1
+                tracked += obs.tracked
+                if obs.x_mm == obs.x_mm:  # not NaN: a good position was seen at least once
+                    ctx.publish(
+                        topic,
+                        EndEffectorPose(t=obs.t, source=cfg.name, x_mm=obs.x_mm, y_mm=obs.y_mm, tracked=obs.tracked),
+                    )
+                now = ctx.now()
+                if now - last_health >= 1.0:
+                    last_health = now
+                    ctx.health(
+                        "ok" if self.vision.calibrated else "degraded",
+                        self.detail if self.vision.calibrated else "tags not seen: not calibrated",
+                        frames=float(frames),
+                        tracked_fraction=tracked / frames,
+                        calibrated=float(self.vision.calibrated),
+                    )
+        finally:
+            stop.set()
+            await asyncio.to_thread(thread.join, 2.0)
