@@ -90,7 +90,8 @@ class Supervisor:
     async def run(self) -> None:
         """Run until cancelled; on cancellation stop every component and return."""
         self.bus.serve("status", self._status_query)
-        self.bus.publish(topics.scene(), self.scene)
+        if self.scene.goals:  # a rig whose task publishes its own scenes leaves [scene] empty
+            self.bus.publish(topics.scene(), self.scene)
         self._install_stall_watch()
         try:
             async with asyncio.TaskGroup() as tg:

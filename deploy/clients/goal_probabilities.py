@@ -14,6 +14,7 @@ import argparse
 import json
 import queue
 import sys
+import time
 
 import msgpack
 import zenoh
@@ -31,7 +32,17 @@ def main() -> int:
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", json.dumps([a.connect]))
     conf.insert_json5("scouting/multicast/enabled", "false")
-    session = zenoh.open(conf)
+    # The daemon may still be starting: retry the connection until the timeout.
+    deadline = time.monotonic() + a.timeout
+    while True:
+        try:
+            session = zenoh.open(conf)
+            break
+        except zenoh.ZError as e:
+            if time.monotonic() > deadline:
+                print(f"cannot reach {a.connect}: {e}", file=sys.stderr)
+                return 1
+            time.sleep(0.2)
     # Only hand off in the callback: zenoh calls it on its own thread.
     inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
     sub = session.declare_subscriber(

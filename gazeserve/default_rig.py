@@ -1,0 +1,63 @@
+"""The built-in simulated rig that ``gazeserve run`` starts when given no config.
+
+It runs the Chalmers thesis LED task end to end on simulated devices: the simulated operator
+(gaze and joystick), the simulated SCARA arm and task, and the real pipelines from fixation
+detection to the goal queue and the motion controller. ``gazeserve run --print-config`` prints it as
+TOML, a complete starting point for a lab's own rig file.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from gazeserve.zenoh_config import DEFAULT_ENDPOINT
+
+
+def default_rig_data(assist: bool = True) -> dict[str, Any]:
+    """The built-in rig as a config mapping; ``assist=False`` leaves the motion controller out."""
+    return {
+        "rig": "sim",
+        "zenoh": {"listen": [DEFAULT_ENDPOINT]},
+        "scene": {"task": "led"},
+        "components": [
+            {"name": "task", "plugin": "sim-task", "config": {"task": "led"}},
+            {"name": "operator", "plugin": "sim-operator", "config": {"device": "sim"}},
+            {"name": "arm", "plugin": "sim-scara", "config": {"robot": "sim"}},
+            {"name": "nearest-goal", "plugin": "nearest-goal", "config": {"device": "sim"}},
+        ],
+    }
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {type(v).__name__} as TOML")
+
+
+def to_toml(data: dict[str, Any]) -> str:
+    """A rig mapping as TOML: top-level keys, tables, and ``[[components]]`` with inline configs."""
+    lines = ["# gazeserve rig config (the built-in simulated rig; see README.md)"]
+    tables = {k: v for k, v in data.items() if isinstance(v, dict)}
+    for k, v in data.items():
+        if not isinstance(v, dict) and k != "components":
+            lines.append(f"{k} = {_toml_value(v)}")
+    for name, table in tables.items():
+        lines += ["", f"[{name}]"]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
+    for comp in data.get("components", []):
+        lines += ["", "[[components]]"]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in comp.items()]
+    return "\n".join(lines) + "\n"
+
+
+def default_rig_toml(assist: bool = True) -> str:
+    return to_toml(default_rig_data(assist))
