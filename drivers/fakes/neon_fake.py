@@ -277,6 +277,12 @@ class NeonFake:
     async def __aexit__(self, *exc: object) -> None:
         await self.stop()
 
+    async def wait_finished(self) -> None:
+        """Wait until a non-looping replay has sent its last sample."""
+        if self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await asyncio.shield(self._tasks[0])
+
     def inject(self, kind: str = "bad_length", n: int = 1) -> None:
         """Queue malformed datums: ``bad_length`` (gaze of 13 bytes), ``bad_event`` (unknown event
         type 9), ``short_event`` (a fixation event cut short)."""
