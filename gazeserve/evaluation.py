@@ -191,6 +191,8 @@ class EvalResult:
 
     results: dict[str, list[TrialResult]] = field(default_factory=dict)
     summaries: dict[str, ModelSummary] = field(default_factory=dict)
+    #: the same measures over the trials with no goal glance (gaze as a signal of opportunity)
+    no_glance: dict[str, ModelSummary] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
 
 
@@ -254,7 +256,16 @@ def evaluate(
         if name in traces:
             out.results[name] = [result(t, tr) for t, tr in zip(trials, traces[name], strict=True)]
             out.summaries[name] = summarize(name, out.results[name])
-    out.info = {"n_trials": len(trials), "n_folds": len(folds), "participants": len({t.participant for t in trials})}
+    blind = [i for i, t in enumerate(trials) if not glance_times(t)]
+    if blind:
+        for name, rs in out.results.items():
+            out.no_glance[name] = summarize(name, [rs[i] for i in blind])
+    out.info = {
+        "n_no_glance": len(blind),
+        "n_trials": len(trials),
+        "n_folds": len(folds),
+        "participants": len({t.participant for t in trials}),
+    }
     return out
 
 
@@ -282,6 +293,17 @@ def format_table(ev: EvalResult, with_paper: bool = True) -> str:
             ref = PAPER_TABLE_I.get(name)
             line += "   | " + (f"      {ref[0]:.3f}  {ref[1]:.3f}  {ref[2]:.3f}  {_pct(ref[3])}" if ref else "      —")
         lines.append(line)
+    return "\n".join(lines)
+
+
+def format_no_glance(ev: EvalResult) -> str:
+    """Accuracy / mean / median over the trials without any goal glance."""
+    if not ev.no_glance:
+        return "every trial has at least one goal glance"
+    lines = [f"trials without a goal glance (n={ev.info.get('n_no_glance')}):"]
+    lines.append(f"{'model':<29} {'accuracy':>8} {'mean':>6} {'median':>6}")
+    for s in ev.no_glance.values():
+        lines.append(f"{s.name:<29} {s.accuracy:>8.3f} {s.mean:>6.3f} {s.median:>6.3f}")
     return "\n".join(lines)
 
 
@@ -350,6 +372,15 @@ def write_report(ev: EvalResult, out_dir: str, title: str, data_note: str, extra
         "Accuracy counts ties as wrong. Learned models are scored out of fold "
         f"({ev.info.get('n_folds')}-fold cross-validation, goals balanced; by-participant rows use a "
         "participant-grouped split). Stabilisation excludes trials already correct before any data.",
+        "",
+        f"### Trials without a goal glance (n = {ev.info.get('n_no_glance', 0)})",
+        "",
+        "Gaze as a signal of opportunity (section VII-D): in these trials the gaze models have no goal "
+        "evidence; the fused estimate should fall back on the joystick.",
+        "",
+        "| model | accuracy | mean p(true) | median p(true) |",
+        "|---|---|---|---|",
+        *[f"| {s.name} | {s.accuracy:.3f} | {s.mean:.3f} | {s.median:.3f} |" for s in ev.no_glance.values()],
         "",
         "## Probability of the true goal over the trial (Fig. 3)",
         "",

@@ -49,6 +49,14 @@ async def test_aggregate_component_publishes_after_each_fixation() -> None:
             bus.publish(topics.labeled_fixation("sim"), labeled(1, "morsel1", "closed"))
             bus.publish(topics.labeled_fixation("sim"), labeled(2, None))
             msgs = await collect(out, 3)
+            # the same scene again (a re-publication keeps its t): no reset, no message
+            bus.publish(topics.scene(), SCENE)
+            with pytest.raises(TimeoutError):
+                await collect(out, 1, timeout=0.3)
+            # a new trial (a scene with a new t): the evidence starts afresh
+            bus.publish(topics.scene(), SCENE.model_copy(update={"t": 50.0}))
+            (fresh,) = await collect(out, 1)
+            assert fresh.evidence == 0 and fresh.probabilities == pytest.approx([1 / 3] * 3)
     assert all(isinstance(m, GoalProbabilities) for m in msgs)
     assert msgs[0].best()[0] == "morsel1" and msgs[0].evidence == 0  # open: early, not committed
     assert msgs[1].evidence == 1 and msgs[1].probabilities == pytest.approx(msgs[0].probabilities)

@@ -225,6 +225,14 @@ def test_model_file_rejects_a_scene_with_other_goals(seq, tmp_path) -> None:
         loaded.online(("led1", "led2", "led3"))
 
 
+def test_model_serves_the_goals_present(seq) -> None:
+    """An absent morsel (a subset of the trained goals) is fine: normalised over those present."""
+    m = seq.online(("morsel0", "morsel2"))
+    assert m.probabilities() == pytest.approx([0.5, 0.5])
+    p = m.update(fx(0, "goal:morsel2", 800))
+    assert len(p) == 2 and p[1] > 0.5
+
+
 def test_model_file_rejects_garbage(tmp_path, sim_trials) -> None:
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")

@@ -33,7 +33,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from gazeserve.evaluation import evaluate, format_table, write_report
+    from gazeserve.evaluation import evaluate, format_no_glance, format_table, write_report
     from gazeserve.harmonic import TrialDataError, load_trials
 
     if args.harmonic is None and args.recording is None and args.sim is None:
@@ -66,8 +66,19 @@ def main(args: argparse.Namespace) -> int:
     print()
     print(format_table(ev))
     print()
+    print(format_no_glance(ev))
+    print()
     print(f"report: {path}")
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
-            json.dump({"data": note, "rows": [s.row() for s in ev.summaries.values()], "info": ev.info}, f, indent=2)
+            json.dump(
+                {
+                    "data": note,
+                    "rows": [s.row() for s in ev.summaries.values()],
+                    "no_glance_rows": [s.row() for s in ev.no_glance.values()],
+                    "info": ev.info,
+                },
+                f,
+                indent=2,
+            )
     return 0

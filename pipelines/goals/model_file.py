@@ -115,12 +115,15 @@ def load(path: str | Path) -> ModelFile:
 
 
 def check_goals(model_goals: Sequence[str], scene_goals: Sequence[str], source: str = "model") -> None:
-    """Raise :class:`ModelFileError` unless the scene has exactly the model's goals (any order)."""
-    if sorted(model_goals) != sorted(scene_goals):
-        missing = sorted(set(model_goals) - set(scene_goals))
-        extra = sorted(set(scene_goals) - set(model_goals))
+    """Raise :class:`ModelFileError` unless every scene goal is one the model was trained for.
+
+    A scene may hold a subset of the model's goals (an absent morsel, an unlit LED): the model then
+    normalises over the goals present. A goal the model has never seen cannot be scored.
+    """
+    unknown = [g for g in scene_goals if g not in set(model_goals)]
+    if unknown or not scene_goals:
         raise ModelFileError(
             f"{source} was trained for goals {list(model_goals)} but the scene has {list(scene_goals)}"
-            f" (not in scene: {missing}, not in model: {extra}); retrain for this scene or use the "
-            "one-vs-rest model, which takes any goal set"
+            f" (unknown to the model: {unknown}); retrain for this scene or use the one-vs-rest model, "
+            "which takes any goal set"
         )

@@ -5,6 +5,10 @@ A goal component owns one online model for the scene's current goals. It listens
 the model, and publishes :class:`GoalProbabilities` on ``goal/probabilities/<model_name>`` after
 every message that changed the answer — plus once at start and after every scene change, so a
 subscriber always has the prior.
+
+The candidates are the scene's *active* goals. The model is rebuilt (its evidence dropped) when that
+set changes and, with ``reset_on_new_trial``, when a scene with a new ``t`` arrives: a scene's ``t``
+is its trial's start time and a mere re-publication keeps it.
 """
 
 from __future__ import annotations
@@ -31,6 +35,8 @@ class GoalModelConfig(ComponentConfig):
     model_name: str = "goal"
     #: prior weights by goal id (normalised; missing goals get the mean weight); None = uniform
     prior: dict[str, float] | None = None
+    #: start afresh when a scene with a new ``t`` (a new trial) arrives
+    reset_on_new_trial: bool = True
 
 
 class GoalModelComponent(Component):
@@ -52,6 +58,7 @@ class GoalModelComponent(Component):
     async def run(self, ctx: Context) -> None:
         self._ctx = ctx
         self._online: Any = None
+        self._scene_t: float | None = None
         self._set_goals(ctx, ctx.scene)
         async with asyncio.TaskGroup() as tg:
             tg.create_task(self._scene_loop(ctx))
@@ -63,8 +70,13 @@ class GoalModelComponent(Component):
 
     def _set_goals(self, ctx: Context, scene: Scene) -> None:
         self.scene = scene
-        goals = [g.id for g in scene.goals]
-        if self._online is not None and list(self._online.goals) == goals:
+        # Only active goals (lit LEDs, present morsels) are candidates.
+        goals = [g.id for g in scene.goals if g.active]
+        # A scene's ``t`` is its trial's start time (repeats keep it): a new ``t`` is a new trial,
+        # and the evidence of the last one must not carry over.
+        new_trial = self.config.reset_on_new_trial and self._scene_t is not None and scene.t != self._scene_t
+        self._scene_t = scene.t
+        if self._online is not None and list(self._online.goals) == goals and not new_trial:
             self.on_scene(self._online, scene)
             return
         try:
