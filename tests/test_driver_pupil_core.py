@@ -143,6 +143,23 @@ async def test_malformed_messages_are_counted_not_fatal(neon_datums: list[PupilD
     check_contract(got, fake)
 
 
+async def test_blinks_become_events(neon_datums: list[PupilDatum]) -> None:
+    # A stretch of the recording with a lost-sample run (confidence 0) in the middle.
+    lost = next(i for i, d in enumerate(neon_datums) if d.confidence < 0.1)
+    fake = PupilRemoteFake(neon_datums[max(0, lost - 40) :])
+    async with fake, loopback_bus() as bus:
+        events = bus.subscribe(topics.event(), maxsize=4096)
+        async with running(driver_for(fake, blinks=True, fixations=False), bus, "eyes"):
+            kinds = []
+            async with asyncio.timeout(8):
+                while len(kinds) < 2:
+                    ev = await events.recv()
+                    if ev.name == "blink" and ev.source == "eyes":
+                        kinds.append(ev.detail)
+                        assert ev.data["t_host"] == pytest.approx(fake.truth[ev.data["t_device"]], abs=0.002)
+    assert kinds == ["onset", "offset"]
+
+
 def test_merger_closes_on_new_id_and_on_silence() -> None:
     m = FixationMerger(close_after_s=0.1)
 

@@ -67,6 +67,19 @@ async def test_streams_in_host_time_without_loss_at_100hz(shared_data: Path) -> 
     assert h.metrics["clock_offset_s"] == pytest.approx(fake.clock_offset_s, abs=0.002)
 
 
+async def test_50hz_when_configured(shared_data: Path) -> None:
+    fake = TobiiG3Fake.from_recording(recording(shared_data))
+    async with fake, loopback_bus() as bus:
+        sub = bus.subscribe(topics.gaze("tobii"), maxsize=4096)
+        health = bus.subscribe(topics.health("eyes"), maxsize=256)
+        async with running(driver_for(fake, gaze_frequency_hz=50), bus, "eyes"):
+            got = await collect(sub, 60, timeout=6)
+            h = await wait_health(health, lambda h: h.metrics.get("samples", 0) >= 50)
+    assert fake.gaze_frequency == 50
+    check_contract(got, fake)
+    assert 45.0 < h.metrics["rate_hz"] < 55.0
+
+
 async def test_empty_samples_are_dropouts(shared_data: Path) -> None:
     lines = read_gazedata_lines(recording(shared_data))
     first_lost = next(i for i, (_, d) in enumerate(lines) if not d)

@@ -7,7 +7,8 @@ It speaks the part of the Glasses 3 websocket API a gaze driver uses (as in Tobi
 samples arrive as ``{"signal": <id>, "body": [<timestamp s>, <data>]}``; a POST to the signal with
 the id as body unsubscribes; ``//rudimentary!keepalive`` keeps the rudimentary streams going, which
 otherwise stop ``keepalive_timeout_s`` after the last keep-alive; ``//settings.gaze-frequency``
-reads/sets 50 or 100 Hz. Paths are accepted with or without the leading ``//``.
+reads/sets 50 or 100 Hz (at 50 Hz every other sample of the 100 Hz recording is sent). Paths are
+accepted with or without the leading ``//``.
 
 The samples are the JSON ``data`` objects of a ``gazedata.gz`` recording, replayed at ``speed`` ×
 real time, looping. The device clock runs at real speed: ``t_device = t_host + clock_offset_s``,
@@ -218,7 +219,9 @@ class TobiiG3Fake:
         rec_span = samples[-1][0] - ts0 + (samples[1][0] - samples[0][0])
         t_start = time.monotonic()
         for lap in itertools.count():
-            for ts, data in samples:
+            for i, (ts, data) in enumerate(samples):
+                if self.gaze_frequency == 50 and i % 2:
+                    continue  # set to 50 Hz, the glasses send every other sample of their 100 Hz
                 due = t_start + (lap * rec_span + ts - ts0) / self.speed
                 delay = due - time.monotonic()
                 if delay > 0:
