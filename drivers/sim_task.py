@@ -3,9 +3,9 @@
 A thin loop around :mod:`gazeserve.sim.tasks`. Per trial it publishes the ``scene`` (active goals =
 lit LEDs / present morsels) at the start, on every change and again every ``republish_s`` so late
 subscribers get it; the scene's ``t`` is the trial's start time throughout, which is how the
-simulated operator tells a new trial from a repeat. It judges progress from the end-effector
-position (``end_effector/*`` or ``robot/*/state``) and emits ``trial_started``, ``task_visit`` and
-``trial_completed`` events with the trial's statistics.
+simulated operator tells a new trial from a repeat. It judges progress from every end-effector
+position that arrives (``end_effector/*`` and ``robot/*/state``, in time order) and emits
+``trial_started``, ``task_visit`` and ``trial_completed`` events with the trial's statistics.
 """
 
 from __future__ import annotations
@@ -46,7 +46,6 @@ class SimTask(Component):
         ee_sub = ctx.subscribe(topics.end_effector("*"), maxsize=8)
         rs_sub = ctx.subscribe(topics.robot_state("*"), maxsize=8)
         seeds = np.random.SeedSequence(cfg.seed)
-        ee: tuple[float, float] | None = None
         ee_t = -1.0
         trial = 0
         while cfg.n_trials is None or trial < cfg.n_trials:
@@ -65,15 +64,17 @@ class SimTask(Component):
             )
             timed_out = False
             async for t in ctx.ticker(cfg.rate_hz):
-                for msg in rs_sub.drain_nowait():
-                    if msg.t >= ee_t:
-                        ee, ee_t = (msg.ee_x_mm, msg.ee_y_mm), msg.t
-                for pose in ee_sub.drain_nowait():
-                    if pose.t >= ee_t and pose.tracked:
-                        ee, ee_t = (pose.x_mm, pose.y_mm), pose.t
-                if ee is not None:
-                    for gid in task.update(t, ee):
-                        ctx.event("task_visit", gid, trial=trial, goal=gid, t_s=t)
+                # judge every position that arrived, in time order, not only the newest
+                fresh = [(m.t, (m.ee_x_mm, m.ee_y_mm)) for m in rs_sub.drain_nowait()]
+                fresh += [(p.t, (p.x_mm, p.y_mm)) for p in ee_sub.drain_nowait() if p.tracked]
+                for t_pos, xy in sorted(fresh, key=lambda item: item[0]):
+                    if t_pos < ee_t:
+                        continue
+                    ee_t = t_pos
+                    for gid in task.update(t_pos, xy):
+                        ctx.event("task_visit", gid, trial=trial, goal=gid, t_s=t_pos)
+                    if task.done:
+                        break
                 if task.scene is not scene or t - last_pub >= cfg.republish_s:
                     scene = task.scene
                     # keep the trial's start time: a repeat is not a new trial

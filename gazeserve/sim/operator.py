@@ -552,8 +552,13 @@ class OperatorModel:
                 continue
             if gid == "end" and len(self.route) > 1:
                 continue  # passing by the end LED early does not finish the task
-            if math.dist(ee, _goal_xy(gl)) <= h.reach_radius_mm:
-                is_current = gid == self.route[0]
+            is_current = gid == self.route[0]
+            if not is_current and self.route[0] == "start":
+                continue  # on the way back to the start nothing counts yet
+            # a goal passed on the way counts only when clearly hit (half the radius), so the
+            # operator never believes in a visit the task did not see
+            radius = h.reach_radius_mm if is_current else 0.5 * h.reach_radius_mm
+            if math.dist(ee, _goal_xy(gl)) <= radius:
                 self.route.remove(gid)
                 self.reaches.append(Reach(gid, t, self._last_onset_t if is_current else None))
                 reached_current = reached_current or is_current

@@ -60,6 +60,23 @@ LED_LAYOUT_MM: dict[str, tuple[float, float]] = {
 ROBOT_LABEL_GROUPS: dict[str, str] = {"end_effector": "tool", "elbow": "robot", "base": "robot"}
 
 
+def _segment_dist(p: tuple[float, float], a: tuple[float, float] | None, b: tuple[float, float]) -> float:
+    """Distance (mm) from ``p`` to the segment ``a``–``b`` (to ``b`` when there is no ``a``).
+
+    Judging the path between two position updates, not just the updates, means a tool that swept
+    through an LED between two samples still visits it, whatever rate the positions come at.
+    """
+    if a is None:
+        return math.dist(p, b)
+    ax, ay = a
+    dx, dy = b[0] - ax, b[1] - ay
+    L2 = dx * dx + dy * dy
+    if L2 <= 1e-12:
+        return math.dist(p, b)
+    u = max(0.0, min(1.0, ((p[0] - ax) * dx + (p[1] - ay) * dy) / L2))
+    return math.dist(p, (ax + u * dx, ay + u * dy))
+
+
 class _Cfg(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -154,6 +171,7 @@ class LedTask:
         self.lit = sorted((self._between[int(i)] for i in idx), key=self._between.index)
         self._stats = TaskStats(self.name, int(seed), list(self.lit))
         self._visited: set[str] = set()
+        self._last_ee: tuple[float, float] | None = None
         self._t0 = float(t_s)
         self._scene = self._make_scene(self._t0)
         return self._scene
@@ -179,25 +197,28 @@ class LedTask:
         return self._stats.completed_t is not None
 
     def update(self, t_s: float, ee_xy_mm: tuple[float, float]) -> list[str]:
-        """Judge the end effector at ``t_s``; return the goals newly visited (``start``/``end`` too)."""
+        """Judge the end effector at ``t_s`` (and its path since the last update); return the goals
+        newly visited (``start``/``end`` too)."""
         st = self._stats
         if self.done:
             return []
         r = self.config.visit_radius_mm
         layout = self.config.layout_mm
+        ee = (float(ee_xy_mm[0]), float(ee_xy_mm[1]))
+        prev, self._last_ee = self._last_ee, ee
         new: list[str] = []
         if st.started_t is None:
-            if math.dist(ee_xy_mm, layout["start"]) <= r:
+            if math.dist(ee, layout["start"]) <= r:
                 st.started_t = float(t_s)
                 st.visited.append(("start", float(t_s)))
                 new.append("start")
             return new
         for gid in self.lit:
-            if gid not in self._visited and math.dist(ee_xy_mm, layout[gid]) <= r:
+            if gid not in self._visited and _segment_dist(layout[gid], prev, ee) <= r:
                 self._visited.add(gid)
                 st.visited.append((gid, float(t_s)))
                 new.append(gid)
-        if len(self._visited) == len(self.lit) and math.dist(ee_xy_mm, layout["end"]) <= r:
+        if len(self._visited) == len(self.lit) and math.dist(ee, layout["end"]) <= r:
             st.visited.append(("end", float(t_s)))
             st.completed_t = float(t_s)
             new.append("end")
