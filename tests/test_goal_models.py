@@ -250,3 +250,31 @@ def test_model_file_rejects_garbage(tmp_path, sim_trials) -> None:
     path.write_text(json.dumps(data))
     with pytest.raises(model_file.ModelFileError, match="sum to 1"):
         OneVsRestHMMEstimator.load(path)
+
+
+def test_replayed_bus_messages_give_the_trial_answer(seq, sim_trials) -> None:
+    """The simulated trial as bus messages (open + closed fixations, joystick ticks) gives the same
+    final answers as the trial record: open fixations never double-count."""
+    from gazeserve.pipelines.goals.joystick_ioc import JoystickEstimator
+
+    from gazeserve.messages import EndEffectorPose, LabeledFixation, OperatorInput
+    from gazeserve.sim.harmonic_like import to_messages
+
+    trial = sim_trials[5]
+    gaze, agg = seq.online(trial.goal_ids), AggregateOnline(trial.goal_ids)
+    joy_est = JoystickEstimator()
+    joy = joy_est.online(trial.goal_ids, {g.id: (g.x_mm, g.y_mm) for g in trial.goals})
+    msgs = to_messages(trial, t0=100.0)
+    assert sum(isinstance(m, LabeledFixation) for m in msgs) == 2 * len(trial.fixations)
+    for m in msgs:
+        if isinstance(m, LabeledFixation):
+            gaze.update(m)
+            agg.update(m)
+        elif isinstance(m, EndEffectorPose):
+            joy.set_pose(m.x_mm, m.y_mm)
+        elif isinstance(m, OperatorInput):
+            joy.update(m.axes, m.t)
+    assert gaze.evidence == len(trial.fixations)
+    assert gaze.probabilities() == pytest.approx(seq.predict_proba([trial])[0], abs=1e-9)
+    assert agg.probabilities() == pytest.approx(AggregateEstimator().predict_proba([trial])[0], abs=1e-12)
+    assert joy.probabilities() == pytest.approx(joy_est.trace(trial)[-1][1], abs=1e-9)

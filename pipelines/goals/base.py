@@ -15,6 +15,7 @@ never closes (detector restart) simply stops counting once the next one arrives.
 from __future__ import annotations
 
 import collections
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -30,6 +31,15 @@ def softmax(log_p: np.ndarray) -> np.ndarray:
     lp = np.asarray(log_p, dtype=float)
     if lp.size == 0:
         return lp
+    if lp.size <= 8:
+        # a handful of goals: plain floats beat numpy's per-call overhead several times over
+        vals = lp.tolist()
+        top = max(vals)
+        if not math.isfinite(top):
+            return np.full(lp.shape, 1.0 / lp.size)
+        e = [math.exp(v - top) for v in vals]
+        total = sum(e)
+        return np.array([x / total for x in e])
     m = np.max(lp)
     if not np.isfinite(m):
         return np.full(lp.shape, 1.0 / lp.size)
