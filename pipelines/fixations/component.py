@@ -1,0 +1,197 @@
+"""The fixation detector as a bus component: gaze samples in, fixations out.
+
+Subscribes ``gaze/<device>`` and publishes :class:`~gazeserve.messages.Fixation` on
+``fixation/<device>``: ``status="open"`` when a fixation meets the minimum duration (and, with
+``publish_updates``, again as it grows), ``status="closed"`` once at its end, with the same id.
+
+Coordinates (``coordinates``):
+
+- ``native``: detect in the sample's own ``x``/``y`` (its ``space``); thresholds are in those units
+  (the defaults are for ``visual_deg``: °, °/s). The fixation carries the native centroid and, when
+  the samples have them, the centroid of ``plane_x_mm``/``plane_y_mm``.
+- ``plane``: detect in ``plane_x_mm``/``plane_y_mm`` (samples without them are missing); thresholds
+  are in mm and mm/s, and the fixation's ``x``/``y`` and ``plane_*`` are the plane centroid with
+  ``space="plane_mm"``.
+
+One detector per device; a device whose space changes gets a fresh detector. When no gaze arrives
+for ``close_after_s`` the open fixations are closed (a stream that stops must not leave a fixation
+open forever). Counters of rejected samples go out in the component's health.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Literal
+
+from gazeserve.pipelines.fixations.base import FixationEvent, StreamingDetector
+from gazeserve.pipelines.fixations.ibmm import IBMMDetector, IBMMParams
+from gazeserve.pipelines.fixations.idt import IDTDetector, IDTParams
+from gazeserve.pipelines.fixations.ivt import IVTDetector, IVTParams
+from pydantic import Field
+
+from gazeserve import topics
+from gazeserve.component import Component, ComponentConfig, Context
+from gazeserve.messages import Fixation, GazeSample
+
+__all__ = ["FixationDetector", "make_detector"]
+
+log = logging.getLogger("gazeserve.fixations")
+
+Method = Literal["ivt", "idt", "ibmm"]
+
+
+def make_detector(
+    method: Method,
+    space: str,
+    ivt: IVTParams | None = None,
+    idt: IDTParams | None = None,
+    ibmm: IBMMParams | None = None,
+) -> StreamingDetector:
+    """A fresh detector of ``method`` for positions in ``space``."""
+    if method == "ivt":
+        return IVTDetector(ivt or IVTParams(), space)
+    if method == "idt":
+        return IDTDetector(idt or IDTParams(), space)
+    if method == "ibmm":
+        return IBMMDetector(ibmm or IBMMParams(), space)
+    raise ValueError(f"unknown fixation method {method!r}, expected ivt, idt or ibmm")
+
+
+class FixationDetector(Component):
+    """Online fixation detection (I-VT, I-DT or I-BMM) from gaze samples."""
+
+    summary = "online fixation detection (I-VT / I-DT / I-BMM) from gaze samples"
+
+    class Config(ComponentConfig):
+        device: str = Field(default="*", description="gaze device to follow ('*' = every device)")
+        method: Method = Field(default="ivt", description="detector: ivt, idt or ibmm")
+        coordinates: Literal["native", "plane"] = Field(
+            default="native", description="detect in the samples' own x/y or in plane_x_mm/plane_y_mm"
+        )
+        ivt: IVTParams = Field(default_factory=IVTParams)
+        idt: IDTParams = Field(default_factory=IDTParams)
+        ibmm: IBMMParams = Field(default_factory=IBMMParams)
+        publish_updates: bool = Field(default=False, description="republish open fixations on 'update' events")
+        close_after_s: float = Field(default=0.5, gt=0, description="close open fixations after this long without gaze")
+        health_every_s: float = Field(default=1.0, gt=0)
+
+    config: Config
+
+    def __init__(self, config: ComponentConfig | None = None) -> None:
+        super().__init__(config)
+        self.detectors: dict[str, StreamingDetector] = {}
+        self._spaces: dict[str, str] = {}
+
+    def _detector(self, device: str, space: str) -> StreamingDetector:
+        det = self.detectors.get(device)
+        if det is None or self._spaces.get(device) != space:
+            if det is not None:
+                log.warning(
+                    "gaze from %s changed space %s → %s: restarting its detector", device, self._spaces[device], space
+                )
+            c = self.config
+            det = make_detector(c.method, space, c.ivt, c.idt, c.ibmm)
+            self.detectors[device] = det
+            self._spaces[device] = space
+        return det
+
+    def _to_message(self, ev: FixationEvent, device: str, space: str, now: float, method: str) -> Fixation:
+        plane = self.config.coordinates == "plane"
+        return Fixation(
+            t=now,
+            device=device,
+            id=ev.id,
+            status="closed" if ev.kind == "close" else "open",
+            start_t=ev.start_t,
+            end_t=ev.end_t,
+            x=ev.x,
+            y=ev.y,
+            space="plane_mm" if plane else space,  # type: ignore[arg-type]
+            dispersion=ev.dispersion,
+            n_samples=ev.n_samples,
+            confidence=ev.confidence,
+            plane_x_mm=ev.x if plane else ev.plane_x,
+            plane_y_mm=ev.y if plane else ev.plane_y,
+            goal_eligible=ev.goal_eligible,
+            method=method,
+        )
+
+    def handle(self, s: GazeSample) -> list[tuple[str, str, FixationEvent]]:
+        """Feed one sample; returns (device, space, event) for every event it completed."""
+        if self.config.coordinates == "plane":
+            space = "plane_mm"
+            det = self._detector(s.device, space)
+            evs = det.update(s.t, s.plane_x_mm, s.plane_y_mm, s.confidence)
+        else:
+            space = s.space
+            det = self._detector(s.device, space)
+            evs = det.update(s.t, s.x, s.y, s.confidence, s.plane_x_mm, s.plane_y_mm)
+        return [(s.device, space, e) for e in evs]
+
+    async def run(self, ctx: Context) -> None:
+        cfg = self.config
+        sub = ctx.subscribe(topics.gaze(cfg.device), maxsize=4096)
+        last_health = 0.0
+        ctx.health("ok", detail=f"method {cfg.method}")
+        try:
+            while True:
+                try:
+                    first = await sub.recv(timeout=cfg.close_after_s)
+                except TimeoutError:
+                    self._publish(ctx, self._flush_all())
+                    continue
+                batch = [first, *sub.drain_nowait()]
+                out: list[tuple[str, str, FixationEvent]] = []
+                for s in batch:
+                    out += self.handle(s)
+                self._publish(ctx, out)
+                now = ctx.now()
+                if now - last_health >= cfg.health_every_s:
+                    last_health = now
+                    ctx.health("ok", detail=f"method {cfg.method}", **self.metrics())
+        finally:
+            # leave no fixation dangling for subscribers that outlive us
+            try:
+                self._publish(ctx, self._flush_all())
+            except Exception:  # the bus may already be gone on shutdown
+                log.debug("could not publish final fixations", exc_info=True)
+
+    def _flush_all(self) -> list[tuple[str, str, FixationEvent]]:
+        out: list[tuple[str, str, FixationEvent]] = []
+        for device, det in list(self.detectors.items()):
+            out += [(device, self._spaces[device], e) for e in det.flush()]
+            self.detectors[device] = self._fresh_after_flush(device, det)
+        return out
+
+    def _fresh_after_flush(self, device: str, det: StreamingDetector) -> StreamingDetector:
+        # A flushed detector has ended its stream; the next sample starts a new one (same rate).
+        c = self.config
+        fresh = make_detector(c.method, self._spaces[device], c.ivt, c.idt, c.ibmm)
+        fresh.dt = det.dt
+        fresh.gate.last_t = det.gate.last_t
+        fresh.gate.counts = det.gate.counts
+        fresh._next_id = det._next_id
+        if isinstance(det, IBMMDetector) and isinstance(fresh, IBMMDetector) and det.mixture.fitted_:
+            fresh.mixture = det.mixture
+            fresh._refresh()
+        if fresh.dt is not None:
+            fresh._start()
+        return fresh
+
+    def _publish(self, ctx: Context, events: list[tuple[str, str, FixationEvent]]) -> None:
+        if not events:
+            return
+        now = ctx.now()
+        method = self.config.method
+        for device, space, ev in events:
+            if ev.kind == "update" and not self.config.publish_updates:
+                continue
+            ctx.publish(topics.fixation(device), self._to_message(ev, device, space, now, method))
+
+    def metrics(self) -> dict[str, float]:
+        m: dict[str, float] = {"devices": float(len(self.detectors))}
+        for det in self.detectors.values():
+            for k, v in det.counts.items():
+                m[f"samples_{k}"] = m.get(f"samples_{k}", 0.0) + v
+            m["fixations"] = m.get("fixations", 0.0) + det.n_fixations
+        return m
