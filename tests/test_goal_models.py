@@ -278,3 +278,16 @@ def test_replayed_bus_messages_give_the_trial_answer(seq, sim_trials) -> None:
     assert gaze.probabilities() == pytest.approx(seq.predict_proba([trial])[0], abs=1e-9)
     assert agg.probabilities() == pytest.approx(AggregateEstimator().predict_proba([trial])[0], abs=1e-12)
     assert joy.probabilities() == pytest.approx(joy_est.trace(trial)[-1][1], abs=1e-9)
+
+
+def test_goal_ineligible_fixation_is_not_goal_evidence() -> None:
+    from gazeserve.messages import Fixation, LabeledFixation
+
+    def msg(i: int, eligible: bool) -> LabeledFixation:
+        f = Fixation(t=1.0, device="d", id=i, status="closed", start_t=0.0, end_t=0.5, x=0, y=0, goal_eligible=eligible)
+        return LabeledFixation(t=1.0, fixation=f, label="morsel1", group="goal:morsel1", goal="morsel1")
+
+    m = AggregateOnline(GOALS)
+    assert m.update(msg(1, eligible=False)) == pytest.approx([1 / 3] * 3) and m.evidence == 1
+    assert int(np.argmax(m.update(msg(2, eligible=True)))) == 1
+    assert FixationEvidence.from_message(msg(3, True)).duration_ms == pytest.approx(500.0)

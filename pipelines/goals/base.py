@@ -10,6 +10,9 @@ when its evidence changes (for the HMMs, when N(d) grows). The ``closed`` messag
 once: a fixation id is counted exactly once, and a repeated ``closed`` is ignored. An ``open``
 for an id already committed is ignored as well. So nothing is double-counted, and a fixation that
 never closes (detector restart) simply stops counting once the next one arrives.
+
+A goal fixation the detector marks ``goal_eligible = False`` (its smooth-pursuit filter) counts as
+``none``: a fixation, but no evidence for that goal.
 """
 
 from __future__ import annotations
@@ -77,8 +80,14 @@ class FixationEvidence:
     @classmethod
     def from_message(cls, msg: LabeledFixation) -> FixationEvidence:
         f = msg.fixation
-        group = msg.group if msg.goal is None else f"goal:{msg.goal}"
-        return cls(id=f.id, group=group, goal=msg.goal, duration_ms=f.duration_ms, closed=f.status == "closed")
+        goal = msg.goal
+        if goal is None and msg.group.startswith("goal:"):
+            goal = msg.group[5:]
+        if goal is not None and not f.goal_eligible:
+            # the detector's quality filter (e.g. smooth pursuit) says: not evidence for a goal
+            return cls(id=f.id, group="none", goal=None, duration_ms=f.duration_ms, closed=f.status == "closed")
+        group = msg.group if goal is None else f"goal:{goal}"
+        return cls(id=f.id, group=group, goal=goal, duration_ms=f.duration_ms, closed=f.status == "closed")
 
 
 class OnlineFixationModel:
