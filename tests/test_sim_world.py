@@ -31,15 +31,33 @@ def test_led_task_lights_five_of_ten_seeded_and_judges_visits_within_ten_mm() ->
     # visits count only once the tool was at the start; the end only after every lit LED
     assert task.update(0.0, LED_LAYOUT_MM[lit[0]]) == []
     assert task.update(0.1, LED_LAYOUT_MM["start"]) == ["start"]
-    assert task.update(0.2, LED_LAYOUT_MM["end"]) == []
+    # come from the side (perpendicular to the line from the start), stopping 11 then 9 mm short
     x, y = LED_LAYOUT_MM[lit[0]]
-    assert task.update(0.3, (x + 11.0, y)) == []
-    assert task.update(0.4, (x + 9.0, y)) == [lit[0]]
-    for i, gid in enumerate(lit[1:]):
+    sx, sy = LED_LAYOUT_MM["start"]
+    L = math.dist((x, y), (sx, sy))
+    nx, ny = -(y - sy) / L, (x - sx) / L
+    assert lit[0] not in task.update(0.15, (x + 40 * nx, y + 40 * ny))
+    assert lit[0] not in task.update(0.2, (x + 11 * nx, y + 11 * ny))
+    assert lit[0] in task.update(0.3, (x + 9 * nx, y + 9 * ny))
+    task.update(0.4, LED_LAYOUT_MM["end"])
+    assert not task.done  # the end counts only after every lit LED
+    for i, gid in enumerate(lit):
         task.update(0.5 + i * 0.1, LED_LAYOUT_MM[gid])
     assert not task.done
     assert task.update(2.0, LED_LAYOUT_MM["end"]) == ["end"]
     assert task.done and task.stats().completion_time_s == pytest.approx(1.9)
+    order = [g for g, _ in task.stats().visited]
+    assert order[0] == "start" and order[-1] == "end" and sorted(order[1:-1]) == sorted(lit)
+
+
+def test_a_tool_sweeping_through_an_led_between_two_updates_visits_it() -> None:
+    task = LedTask()
+    task.reset(0)
+    gid = task.lit[0]
+    x, y = LED_LAYOUT_MM[gid]
+    task.update(0.0, LED_LAYOUT_MM["start"])
+    task.update(0.1, (x - 30.0, y + 5.0))
+    assert gid in task.update(0.2, (x + 30.0, y + 5.0))  # neither sample is within 10 mm, the path is
 
 
 def test_layout_is_reachable_and_leds_are_well_apart() -> None:
