@@ -19,13 +19,15 @@ What is published, on ``gaze/<device>`` and ``fixation/<device>``:
   becomes a sample in ``surface_norm`` with ``plane_x_mm``/``plane_y_mm`` from the plane mapping;
 - the online fixation detector re-publishes the same ``id`` every world frame while a fixation
   lasts: :class:`FixationMerger` merges by id into one :class:`Fixation`, published ``open`` on
-  its first datum and ``closed`` when another id starts or none came for ``fixation_close_s``;
+  its first datum and ``closed`` when another id starts or none came for ``fixation_close_s``
+  (with a surface, its plane position is the mean of the surface gaze within it);
 - blinks → ``blink`` events (onset/offset).
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
 import logging
 import math
 import time
@@ -231,6 +233,8 @@ class PupilCore(Component):
         self.clock = MidpointClockSync(window=max(16, cfg.clock_probes * 2), remeasure_s=cfg.remeasure_s)
         self.merger = FixationMerger(cfg.fixation_close_s)
         self.to_plane = plane_mapper() if cfg.surface else _thesis_plane
+        # Recent surface gaze (Pupil time s, plane mm), to put fixations on the plane.
+        self._plane_trail: collections.deque[tuple[float, float, float]] = collections.deque(maxlen=2000)
 
         def extra() -> dict[str, float]:
             m: dict[str, float] = {}
@@ -409,12 +413,21 @@ class PupilCore(Component):
             self.state.on_malformed(f"gaze_on_surfaces entry: {e}")
             return
         self.state.on_sample(ts)
+        self._plane_trail.append((ts, px, py))
         ctx.publish(topics.gaze(self.config.device), sample)
+
+    def _plane_of(self, f: MergedFixation) -> tuple[float | None, float | None]:
+        """Mean plane position (mm) of the surface gaze within the fixation, when there is any."""
+        pts = [(x, y) for t, x, y in self._plane_trail if f.start <= t <= f.end]
+        if not pts:
+            return None, None
+        return sum(p[0] for p in pts) / len(pts), sum(p[1] for p in pts) / len(pts)
 
     def _publish_fixation(self, ctx: Context, status: str, f: MergedFixation) -> None:
         to_host = self.clock.to_host
         if status == "closed":
             self.state.fixations += 1
+        px, py = self._plane_of(f)
         ctx.publish(
             topics.fixation(self.config.device),
             Fixation(
@@ -430,6 +443,8 @@ class PupilCore(Component):
                 dispersion=max(0.0, f.dispersion),
                 n_samples=len(f.base),
                 confidence=f.confidence,
+                plane_x_mm=px,
+                plane_y_mm=py,
                 method=f"pupil:{f.method}" if f.method else "pupil",
             ),
         )

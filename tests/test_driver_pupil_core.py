@@ -108,6 +108,21 @@ async def test_surface_gaze_goes_to_the_plane(neon_datums: list[PupilDatum]) -> 
     assert to_plane(0.5, 0.5) == pytest.approx((0.0, 183.0), abs=1.0)
 
 
+async def test_fixations_on_a_surface_get_plane_positions(neon_datums: list[PupilDatum]) -> None:
+    fake = PupilRemoteFake(neon_datums, surface="table")
+    async with fake, loopback_bus() as bus:
+        sub = bus.subscribe(topics.gaze("pupil"), maxsize=8192)
+        fix = bus.subscribe(topics.fixation("pupil"), maxsize=1024)
+        async with running(driver_for(fake, surface="table"), bus):
+            async with asyncio.timeout(8):
+                while (f := await fix.recv()).status != "closed":
+                    pass
+    gaze = [s for s in sub.drain_nowait() if f.start_t - 1e-6 <= s.t <= f.end_t + 1e-6]
+    assert gaze and f.plane_x_mm is not None
+    assert f.plane_x_mm == pytest.approx(sum(s.plane_x_mm for s in gaze) / len(gaze), abs=1e-6)
+    assert f.plane_y_mm == pytest.approx(sum(s.plane_y_mm for s in gaze) / len(gaze), abs=1e-6)
+
+
 async def test_fake_killed_and_restarted_driver_reconnects(neon_datums: list[PupilDatum]) -> None:
     fake = PupilRemoteFake(neon_datums)
     async with fake, loopback_bus() as bus:
