@@ -1,14 +1,19 @@
 """``gazeserve bench bus``: latency and loss-free rate of the typed bus against raw zenoh.
 
-Four set-ups, each measured the same way with the same ~235-byte payload (a full ``GazeSample``):
-``raw`` puts pre-encoded bytes and reads them in the zenoh callback (no gazeserve layer at all);
-``gazeserve`` encodes a message, publishes through :class:`~gazeserve.bus.Bus`, and a coroutine
-receives it through a :class:`~gazeserve.bus.Subscription` (hand-off into asyncio, msgpack decode and
-pydantic validation included). Each runs in one process and between two processes on loopback.
+Each set-up is measured the same way with the same ~235-byte payload (a full ``GazeSample``):
 
-Latency is one-way: the sender stamps ``time.monotonic()`` (one clock for every process on a host)
-and the receiver subtracts it on arrival, at a light load (``--latency-rate``). The loss-free rate
-is the highest offered rate at which every one of ``--count`` messages arrived.
+- ``raw`` puts pre-encoded bytes and reads them in the zenoh callback (no gazeserve layer at all);
+- ``raw-fifo`` reads them from zenoh's default FIFO handler in a Python thread (one thread hop, as
+  any consumer outside zenoh's own callback pays);
+- ``gazeserve`` encodes a message, publishes it through :class:`~gazeserve.bus.Bus`, and a
+  coroutine receives it through a :class:`~gazeserve.bus.Subscription` (hand-off into asyncio,
+  msgpack decode and pydantic validation included), on the standard loop and on uvloop.
+
+Each runs in one process and between two processes on loopback. Latency is one-way: the sender
+stamps ``time.monotonic()`` (one clock for every process on a host) and the receiver subtracts it on
+arrival, at a light load (``--latency-rate``). The loss-free rate is the highest rate at which every
+one of ``--count`` messages arrived (offered rates double until a loss or until the sender itself
+cannot offer more).
 """
 
 from __future__ import annotations
@@ -106,14 +111,30 @@ def send_gazeserve_sync(bus: Any, n: int, rate: float) -> None:
 
 # --- receivers -------------------------------------------------------------------------------------
 class RawReceiver:
-    """Counts and timestamps raw samples in the zenoh callback."""
+    """Counts and timestamps raw samples: in the zenoh callback (``raw``), or from zenoh's default
+    FIFO handler read by a Python thread (``raw-fifo``, the idiom of zenoh-python's examples)."""
 
-    def __init__(self, session: Any) -> None:
+    def __init__(self, session: Any, fifo: bool = False) -> None:
         self.lat: list[float] = []
         self.count = 0
         self.first: float | None = None
         self.last = 0.0
-        self.sub = session.declare_subscriber(KEY, self._cb)
+        self._reader: threading.Thread | None = None
+        if fifo:
+            import zenoh
+
+            self.sub = session.declare_subscriber(KEY, zenoh.handlers.FifoChannel(1 << 16))
+            self._reader = threading.Thread(target=self._read, daemon=True)
+            self._reader.start()
+        else:
+            self.sub = session.declare_subscriber(KEY, self._cb)
+
+    def _read(self) -> None:
+        try:
+            for s in self.sub:
+                self._cb(s)
+        except Exception:  # the channel closes when the subscriber is undeclared
+            pass
 
     def _cb(self, s: Any) -> None:
         now = time.monotonic()
@@ -168,13 +189,13 @@ def measure(
     from gazeserve.testing import free_port
 
     port = free_port()
-    if layer == "raw":
+    if layer in ("raw", "raw-fifo"):
         import zenoh
 
         from gazeserve.zenoh_config import build_zenoh_config
 
         session = zenoh.open(build_zenoh_config(_settings(port, True)))
-        rx = RawReceiver(session)
+        rx = RawReceiver(session, fifo=layer == "raw-fifo")
         try:
             if where == "in-process":
                 th = threading.Thread(target=send_raw, args=(session, n, rate))
@@ -261,7 +282,7 @@ def main(args: argparse.Namespace) -> int:
     from gazeserve.eventloop import available_loops
 
     rows: list[dict[str, Any]] = []
-    setups = [("raw", "-")] + [("gazeserve", lp) for lp in available_loops()]
+    setups = [("raw", "-"), ("raw-fifo", "-")] + [("gazeserve", lp) for lp in available_loops()]
     for where in ("in-process", "two-process"):
         for layer, loop in setups:
             got, lat, _ = measure(layer, where, args.latency_count, args.latency_rate, timeout=5.0, loop=loop)
