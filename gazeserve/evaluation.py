@@ -311,8 +311,51 @@ def _pct(x: float) -> str:
     return "—" if not math.isfinite(x) else f"{100 * x:.1f}%"
 
 
-def write_report(ev: EvalResult, out_dir: str, title: str, data_note: str, extra: dict[str, Any] | None = None) -> str:
-    """Markdown report with Table I, stabilisation medians and the Fig. 3 / Fig. 4 plots (PNG)."""
+def _fig6(ev: EvalResult, trials: Sequence[TrialRecord], path: str) -> str | None:
+    """One trial the sequential model gets right and the aggregate wrong (the paper's Fig. 6)."""
+    import matplotlib.pyplot as plt
+
+    seq, agg = ev.results.get("sequential"), ev.results.get("aggregate")
+    if not seq or not agg:
+        return None
+    pick = [i for i, (s, a) in enumerate(zip(seq, agg, strict=True)) if s.correct and not a.correct]
+    pick = [i for i in pick if any(f.goal not in (None, trials[i].goal) for f in trials[i].fixations)] or pick
+    if not pick:
+        return None
+    i = pick[0]
+    t = trials[i]
+    fig, (ax, lab) = plt.subplots(2, 1, figsize=(8, 4), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    for name in ("sequential", "aggregate"):
+        r = ev.results[name][i]
+        ax.step([x for x, _ in r.trace], [p[r.true_index] for _, p in r.trace], where="post", label=name)
+    ax.axhline(0.5, ls="--", c="grey", lw=0.8)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_ylabel(f"p({t.goal})")
+    ax.legend(fontsize=8)
+    ax.set_title(f"trial {t.trial_id}: stated goal {t.goal}", fontsize=9, loc="left")
+    cats = ["none", "robot", "tool", *[f"goal:{g}" for g in t.goal_ids]]
+    d = t.duration_s or 1.0
+    for f in t.fixations:
+        y = cats.index(f.group) if f.group in cats else 0
+        lab.barh(y, f.duration_ms / 1000.0 / d, left=f.start_s / d, height=0.8, color=f"C{y}")
+    lab.set_yticks(range(len(cats)), [c.replace("goal:", "") for c in cats], fontsize=7)
+    lab.set_xlabel("normalised trial time")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return t.trial_id
+
+
+def write_report(
+    ev: EvalResult,
+    out_dir: str,
+    title: str,
+    data_note: str,
+    extra: dict[str, Any] | None = None,
+    trials: Sequence[TrialRecord] | None = None,
+) -> str:
+    """Markdown report with Table I, stabilisation medians and the Fig. 3 / Fig. 4 plots (PNG);
+    with ``trials``, also a Fig. 6-style single trial."""
     import os
 
     import matplotlib
@@ -391,6 +434,17 @@ def write_report(ev: EvalResult, out_dir: str, title: str, data_note: str, extra
         f"![Fig. 4]({fig4})",
         "",
     ]
+    fig6 = "fig6_example_trial.png"
+    shown = _fig6(ev, trials, os.path.join(out_dir, fig6)) if trials is not None else None
+    if shown is not None:
+        md += [
+            "## One trial, sequential vs aggregate (Fig. 6)",
+            "",
+            f"Trial `{shown}`: the sequential model is right at the end, the aggregate count is not.",
+            "",
+            f"![Fig. 6]({fig6})",
+            "",
+        ]
     if extra:
         md += ["## Data", "", "| statistic | value |", "|---|---|"]
         md += [f"| {k} | {v:.3f} |" if isinstance(v, float) else f"| {k} | {v} |" for k, v in extra.items()]

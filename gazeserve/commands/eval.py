@@ -61,7 +61,7 @@ def main(args: argparse.Namespace) -> int:
 
         extra = dict(summary(trials))
     progress("writing report")
-    path = write_report(ev, args.out, "gazeserve goal-model evaluation", note, extra)
+    path = write_report(ev, args.out, "gazeserve goal-model evaluation", note, extra, trials)
     print(note.replace("**", ""))
     print()
     print(format_table(ev))
