@@ -8,6 +8,7 @@ import pytest
 from gazeserve.pipelines.goals.aggregate import AggregateGoalModel
 from gazeserve.pipelines.goals.fusion import GoalFusion
 from gazeserve.pipelines.goals.joystick_ioc import JoystickGoalModel
+from gazeserve.pipelines.goals.one_vs_rest import OneVsRestGoalModel
 from gazeserve.pipelines.goals.sequential import SequentialHMMEstimator, SequentialHMMGoalModel
 
 from gazeserve import topics
@@ -102,3 +103,16 @@ async def test_joystick_and_fusion_components() -> None:
             assert joys[-1].best()[0] == "morsel2" and joys[-1].evidence == 5  # the zero input was no update
             f = await collect(fused, 5)
             assert f[-1].best()[0] == "morsel2"
+
+
+async def test_one_vs_rest_component_serves_any_scene() -> None:
+    """Without a model file it trains on the simulated set; LED ids it never saw are fine."""
+    leds = Scene(t=3.0, goals=[Goal(id=f"led{i}", x_mm=50.0 * i, y_mm=200) for i in range(5)])
+    async with loopback_bus() as bus:
+        out = bus.subscribe(topics.goal_probabilities("ovr-hmm"))
+        async with running(OneVsRestGoalModel(), bus, scene=leds):
+            (prior,) = await collect(out, 1)
+            assert prior.goals == [f"led{i}" for i in range(5)]
+            bus.publish(topics.labeled_fixation("sim"), labeled(1, "led3", dur_s=0.8))
+            (p,) = await collect(out, 1)
+    assert p.best()[0] == "led3"

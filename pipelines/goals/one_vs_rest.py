@@ -160,8 +160,10 @@ class OneVsRestHMMEstimator(GoalEstimator):
 class OneVsRestConfig(GoalModelConfig):
     model_name: str = "ovr-hmm"
     device: str = "*"
-    #: path of a model file written by ``gazeserve train`` (model ``one-vs-rest-hmm``)
-    model_path: str
+    #: path of a model file written by ``gazeserve train`` (model ``one-vs-rest-hmm``); None trains
+    #: one at start on the built-in simulated HARMONIC-like set (a demo default: it has never seen
+    #: your operators — train on your own recordings for real use)
+    model_path: str | None = None
 
 
 class OneVsRestGoalModel(GoalModelComponent):
@@ -173,7 +175,12 @@ class OneVsRestGoalModel(GoalModelComponent):
 
     def __init__(self, config: OneVsRestConfig | None = None) -> None:
         super().__init__(config)
-        self.estimator = OneVsRestHMMEstimator.load(self.config.model_path, prior=self.config.prior)
+        if self.config.model_path is None:
+            from gazeserve.sim.harmonic_like import generate
+
+            self.estimator = OneVsRestHMMEstimator(prior=self.config.prior, n_init=1).fit(generate())
+        else:
+            self.estimator = OneVsRestHMMEstimator.load(self.config.model_path, prior=self.config.prior)
 
     def make_online(self, goals: Sequence[str]) -> OneVsRestOnline:
         return self.estimator.online(goals)
