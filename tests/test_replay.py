@@ -117,3 +117,42 @@ async def test_cli_through_the_tobii_fake_and_driver(shared_data: Path) -> None:
     assert all(b > a for a, b in itertools.pairwise(t_dev))
     # 100 Hz device time, no gaps: consecutive samples are one recording interval apart.
     assert max(b - a for a, b in itertools.pairwise(t_dev)) < 0.02
+
+
+async def test_end_to_end_glasses3_sample_through_fake_into_fixation_pipeline(shared_data: Path) -> None:
+    """`gazeserve replay --through-fake tobii` in its own process → our bus → FixationDetector → fixations."""
+    from gazeserve.pipelines.fixations.component import FixationDetector
+
+    detector = FixationDetector(
+        FixationDetector.Config.model_validate(
+            {"device": "tobii", "method": "idt", "idt": {"threshold": 1.5, "dispersion": "angular"}}
+        )
+    )
+    port = free_port()
+    async with loopback_bus(rig="lab", port=port) as bus:
+        gaze = bus.subscribe(topics.gaze("tobii"), maxsize=8192)
+        fixations = bus.subscribe(topics.fixation("tobii"), maxsize=1024)
+        async with running(detector, bus, "fixations"):
+            proc = asyncio.create_task(
+                asyncio.to_thread(
+                    run_cli, str(tobii(shared_data)), "--through-fake", "tobii", "--rig", "lab",
+                    "--duration", "4", "--connect", f"tcp/127.0.0.1:{port}",
+                )
+            )  # fmt: skip
+            closed = []
+            async with asyncio.timeout(20):
+                while len(closed) < 2:
+                    f = await fixations.recv()
+                    if f.status == "closed":
+                        closed.append(f)
+            res = await proc
+    assert res.returncode == 0, res.stderr
+    samples = gaze.drain_nowait()
+    for f in closed:
+        assert f.device == "tobii" and f.space == "scene_norm"
+        assert f.duration_ms >= 100.0 - 1e-6
+        # The fixation is made of the samples the driver published: same host times, same centroid.
+        inside = [s for s in samples if f.start_t <= s.t <= f.end_t and s.valid]
+        assert len(inside) == f.n_samples
+        assert sum(s.x for s in inside) / len(inside) == pytest.approx(f.x, abs=1e-3)
+        assert sum(s.y for s in inside) / len(inside) == pytest.approx(f.y, abs=1e-3)
