@@ -11,11 +11,13 @@ its own route through the active goals, as a person would.
 
 from __future__ import annotations
 
+import math
+
 from pydantic import Field
 
 from gazeserve import topics
 from gazeserve.component import Component, ComponentConfig, Context
-from gazeserve.messages import EndEffectorPose, OperatorInput, RobotState, Scene
+from gazeserve.messages import OperatorInput, RobotState, Scene
 from gazeserve.sim.operator import OperatorConfig, OperatorModel
 
 
@@ -74,10 +76,10 @@ class SimOperator(Component):
             scene_pending = None
             for msg in rs_sub.drain_nowait():
                 attached, keypoints = self._robot(msg)
-                if msg.t >= ee_t:
+                if msg.t >= ee_t and _finite(msg.ee_x_mm, msg.ee_y_mm):
                     ee, ee_t = (msg.ee_x_mm, msg.ee_y_mm), msg.t
             for pose in ee_sub.drain_nowait():
-                if pose.t >= ee_t and self._usable(pose):
+                if pose.t >= ee_t and pose.tracked and _finite(pose.x_mm, pose.y_mm):
                     ee, ee_t = (pose.x_mm, pose.y_mm), pose.t
             samples, axes = model.step(t, ee, attached, keypoints)
             for s in samples:
@@ -97,8 +99,10 @@ class SimOperator(Component):
 
     @staticmethod
     def _robot(msg: RobotState) -> tuple[bool, dict[str, tuple[float, float]]]:
-        return msg.attached, {k: (float(v[0]), float(v[1])) for k, v in msg.keypoints.items()}
+        # NaN passes message validation; a keypoint without a position is no gaze target
+        kps = {k: (float(v[0]), float(v[1])) for k, v in msg.keypoints.items() if _finite(v[0], v[1])}
+        return msg.attached, kps
 
-    @staticmethod
-    def _usable(pose: EndEffectorPose) -> bool:
-        return pose.tracked
+
+def _finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)

@@ -10,6 +10,7 @@ position that arrives (``end_effector/*`` and ``robot/*/state``, in time order) 
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import numpy as np
@@ -68,7 +69,7 @@ class SimTask(Component):
                 fresh = [(m.t, (m.ee_x_mm, m.ee_y_mm)) for m in rs_sub.drain_nowait()]
                 fresh += [(p.t, (p.x_mm, p.y_mm)) for p in ee_sub.drain_nowait() if p.tracked]
                 for t_pos, xy in sorted(fresh, key=lambda item: item[0]):
-                    if t_pos < ee_t:
+                    if t_pos < ee_t or not (math.isfinite(xy[0]) and math.isfinite(xy[1])):
                         continue
                     ee_t = t_pos
                     for gid in task.update(t_pos, xy):

@@ -503,7 +503,11 @@ class OperatorModel:
         per = self._per
         per.t0, per.ee0, per.kp0 = per.t1, per.ee1, per.kp1
         per.t1, per.ee1 = t_s, ee.copy()
-        per.kp1 = {k: np.asarray(v, dtype=float) for k, v in (keypoints or {}).items() if k != "end_effector"}
+        per.kp1 = {
+            k: np.asarray(v, dtype=float)
+            for k, v in (keypoints or {}).items()
+            if k != "end_effector" and all(math.isfinite(c) for c in v)
+        }
         if not per.kp0:
             per.kp0 = per.kp1
         self._ee_hist.append((t_s, ee.copy()))
