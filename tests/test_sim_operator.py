@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import statistics
 
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 
 from gazeserve.messages import Goal, Scene
-from gazeserve.sim.operator import GazeParams, OperatorConfig, OperatorModel, Surface, plan_route
+from gazeserve.sim.operator import GazeMix, GazeParams, HandParams, OperatorConfig, OperatorModel, Surface, plan_route
 from gazeserve.sim.world import SimWorld, TrialStats, WorldConfig
 
 
@@ -210,3 +211,95 @@ def test_joystick_steers_toward_the_current_goal_after_a_reaction_delay() -> Non
     assert op.done and op.reaches[-1].goal == "end"
     assert first_move_t is not None and first_move_t >= 0.4 + 0.3  # planning, then onset delay
     assert math.dist(ee, (0.0, 148.0)) <= 12.0
+
+
+def _quiet_gaze(**kw: object) -> GazeParams:
+    """Eyes without tracker noise, drift, calibration error, blinks or dropouts (to see the model)."""
+    base = dict(
+        tracker_noise_deg=0.0,
+        drift_sd_deg=0.0,
+        microsaccade_deg=0.0,
+        calibration_error_deg=0.0,
+        calibration_scale_sd=0.0,
+        blink_rate_hz=0.0,
+        dropout_rate_hz=0.0,
+        landing_error_deg=0.0,
+    )
+    base.update(kw)
+    return GazeParams(**base)  # type: ignore[arg-type]
+
+
+def test_smooth_pursuit_follows_the_moving_end_effector_with_catch_up_saccades() -> None:
+
+    mix = GazeMix(goal=0, other_goal=0, end_effector=1, robot=0, elsewhere=0)
+    op = OperatorModel(OperatorConfig(mix=mix, gaze=_quiet_gaze(fixation_max_ms=5000)), seed=3)
+    op.reset(3, 0.0, (-150.0, 200.0))
+    samples = []
+    for k in range(1, 201):  # the tool moves at 100 mm/s along +x for 2 s
+        t = k * 0.01
+        s, _ = op.step(t, (-150.0 + 100.0 * t, 200.0))
+        samples.extend(s)
+    late = [s for s in samples if s.t > 0.3]
+    ee_x = np.array([-150.0 + 100.0 * s.t for s in late])
+    gx = np.array([s.plane_x_mm for s in late])
+    err = ee_x - gx
+    assert np.max(np.abs(err)) < 2.5 * GazeParams().mm_per_deg  # never far behind: catch-up saccades
+    assert np.polyfit([s.t for s in late], gx, 1)[0] == pytest.approx(100.0, rel=0.1)  # follows at ~the speed
+    assert any(f.pursuit for f in op.fixations)
+    assert op.saccade_count > len(op.fixations)  # catch-up saccades inside pursuit episodes
+
+
+def test_saccade_durations_follow_the_main_sequence() -> None:
+    g = _quiet_gaze()
+    mix = GazeMix(goal=0, other_goal=1, end_effector=0, robot=0, elsewhere=0)
+    op = OperatorModel(OperatorConfig(mix=mix, gaze=g), seed=4)
+    op.reset(4, 0.0, (0.0, 200.0))
+    goals = [Goal(id=f"g{i}", x_mm=-150.0 + 75.0 * i, y_mm=100.0 + 40.0 * (i % 2)) for i in range(5)]
+    scene = Scene(t=0.0, task="led", goals=goals)
+    op.set_scene(scene, 0.0)
+    for k in range(1, 1001):
+        op.step(k * 0.01, (0.0, 200.0))
+    fx = [f for f in op.closed_fixations() if f.kind in ("goal", "other_goal")]
+    pairs = [(a, b) for a, b in itertools.pairwise(op.fixations) if a in fx and b in fx and b.target != a.target]
+    assert len(pairs) >= 10
+    for a, b in pairs:
+        amp = math.dist(a.mean_xy_mm, b.mean_xy_mm) / g.mm_per_deg
+        expected = (g.saccade_slope_ms_per_deg * amp + g.saccade_intercept_ms) / 1000.0
+        assert b.start_t - a.end_t == pytest.approx(expected, abs=0.006)
+
+
+def test_calibration_offset_shifts_every_sample() -> None:
+    scene = Scene(t=0.0, task="led", goals=[Goal(id="g", x_mm=50.0, y_mm=150.0)])
+
+    mix = GazeMix(goal=1, other_goal=0, end_effector=0, robot=0, elsewhere=0, planning_scan=False)
+    op = OperatorModel(OperatorConfig(mix=mix, gaze=_quiet_gaze(calibration_offset_mm=(8.0, -5.0))), seed=1)
+    op.reset(1, 0.0, (50.0, 150.0))
+    op.set_scene(scene, 0.0)
+    samples = []
+    for k in range(1, 301):
+        s, _ = op.step(k * 0.01, (50.0, 150.0))
+        samples.extend(s)
+    late = [s for s in samples if s.t > 1.5]
+    assert np.mean([s.plane_x_mm for s in late]) == pytest.approx(58.0, abs=0.5)
+    assert np.mean([s.plane_y_mm for s in late]) == pytest.approx(145.0, abs=0.5)
+
+
+def test_the_hand_pauses_mid_move_when_told_to() -> None:
+    scene = Scene(t=0.0, task="led", goals=[Goal(id="start", x_mm=-176, y_mm=148), Goal(id="end", x_mm=100, y_mm=148)])
+    op = OperatorModel(OperatorConfig(hand=HandParams(pause_p=1.0, pause_s=(0.3, 0.3))), seed=6)
+    op.reset(6, 0.0, (-176.0, 148.0))
+    op.set_scene(scene, 0.0)
+    ee = np.array([-176.0, 148.0])
+    speeds = []
+    for k in range(1, 800):
+        t = k * 0.01
+        _, axes = op.step(t, ee)
+        ee = ee + np.array(axes) * 300.0 * 0.01
+        speeds.append((t, math.hypot(*axes)))
+        if op.done:
+            break
+    assert op.done
+    moving = [t for t, v in speeds if v > 0.05]
+    t0, t1 = moving[0], moving[-1]
+    still = [t for t, v in speeds if t0 < t < t1 and v == 0.0]
+    assert len(still) >= 25  # ~0.3 s of zero input inside the move
