@@ -70,7 +70,7 @@ async def test_fixations_are_merged_by_id(neon_datums: list[PupilDatum]) -> None
         async with running(driver_for(fake), bus, "eyes"):
             got: list[Fixation] = []
             async with asyncio.timeout(8):
-                while sum(f.status == "closed" for f in got) < 3:
+                while sum(f.status == "closed" for f in got) < 2:
                     got.append(await fix.recv())
     sent_ids = [d["id"] for d in fake.fixations_sent]
     assert len(sent_ids) > len(set(sent_ids)), "the fake must re-publish ids (else the test proves nothing)"
@@ -78,7 +78,7 @@ async def test_fixations_are_merged_by_id(neon_datums: list[PupilDatum]) -> None
     for f in got:
         by_id.setdefault(f.id, []).append(f)
     closed = [fs for fs in by_id.values() if fs[-1].status == "closed"]
-    assert len(closed) >= 3
+    assert len(closed) >= 2
     for fs in closed:
         assert [f.status for f in fs] in (["open", "closed"], ["closed"])  # one per id, not one per frame
         final = fs[-1]

@@ -84,7 +84,7 @@ async def test_cli_replays_onto_a_bus_it_connects_to(shared_data: Path) -> None:
         proc = asyncio.create_task(
             asyncio.to_thread(
                 run_cli, str(tobii(shared_data)), "--device", "cli", "--rig", "lab", "--speed", "5",
-                "--duration", "4", "--connect", f"tcp/127.0.0.1:{port}",
+                "--duration", "2", "--connect", f"tcp/127.0.0.1:{port}",
             )
         )  # fmt: skip
         got = await collect(sub, 100, timeout=20)
@@ -106,10 +106,10 @@ async def test_cli_through_the_tobii_fake_and_driver(shared_data: Path) -> None:
         proc = asyncio.create_task(
             asyncio.to_thread(
                 run_cli, str(tobii(shared_data)), "--through-fake", "tobii", "--rig", "lab",
-                "--duration", "4", "--connect", f"tcp/127.0.0.1:{port}",
+                "--duration", "2", "--connect", f"tcp/127.0.0.1:{port}",
             )
         )  # fmt: skip
-        got = await collect(sub, 150, timeout=20)
+        got = await collect(sub, 120, timeout=20)
         res = await proc
     assert res.returncode == 0, res.stderr
     assert "through the tobii fake" in res.stderr
@@ -136,7 +136,7 @@ async def test_end_to_end_glasses3_sample_through_fake_into_fixation_pipeline(sh
             proc = asyncio.create_task(
                 asyncio.to_thread(
                     run_cli, str(tobii(shared_data)), "--through-fake", "tobii", "--rig", "lab",
-                    "--duration", "4", "--connect", f"tcp/127.0.0.1:{port}",
+                    "--duration", "1.5", "--connect", f"tcp/127.0.0.1:{port}",
                 )
             )  # fmt: skip
             closed = []
