@@ -215,6 +215,9 @@ class OperatorConfig(_Params):
     hand: HandParams = Field(default_factory=HandParams)
     surface: Surface = Field(default_factory=Surface)
     device: str = "sim"
+    #: Ground-truth logs (fixations, blinks, reaches) keep at most this many entries, so a
+    #: component that runs for days does not grow without bound.
+    truth_log_max: int = Field(default=20000, ge=100)
 
     @property
     def effective_mix(self) -> GazeMix:
@@ -746,6 +749,8 @@ class OperatorModel:
             return
         ep.truth.end_t = t
         self.fixations.append(ep.truth)
+        if len(self.fixations) > self.config.truth_log_max:
+            del self.fixations[: len(self.fixations) // 2]
 
     def _next_fixation(self, t: float) -> None:
         """The current fixation ran out: refixate or move on."""
@@ -822,6 +827,8 @@ class OperatorModel:
         o = self._outage
         if o is not None and ts >= o.end_t:
             self.outages.append(BlinkTruth(o.start_t, o.end_t, o.kind))
+            if len(self.outages) > self.config.truth_log_max:
+                del self.outages[: len(self.outages) // 2]
             self._outage = o = None
         if o is None:
             if ts >= self._next_blink_t:
