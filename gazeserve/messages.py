@@ -191,6 +191,12 @@ class EndEffectorPose(Message):
     tracked: bool = True
     t_device: float | None = None
 
+    @model_validator(mode="after")
+    def _check(self) -> EndEffectorPose:
+        for name in ("x_mm", "y_mm", "z_mm", "t_device"):
+            _finite_or_none(getattr(self, name), name)
+        return self
+
 
 class RobotState(Message):
     """A robot's own state: joint angles (deg), end-effector position (mm), attached or not.
@@ -210,6 +216,17 @@ class RobotState(Message):
     moving: bool = False
     keypoints: dict[str, tuple[float, float]] = Field(default_factory=dict)
     fault: str | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> RobotState:
+        for name in ("ee_x_mm", "ee_y_mm", "ee_z_mm"):
+            _finite_or_none(getattr(self, name), name)
+        for q in self.joints_deg:
+            _finite_or_none(q, "joints_deg")
+        for k, xy in self.keypoints.items():
+            for v in xy:
+                _finite_or_none(v, f"keypoints[{k!r}]")
+        return self
 
 
 class Goal(BaseModel):

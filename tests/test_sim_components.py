@@ -6,6 +6,7 @@ import asyncio
 import itertools
 import time
 
+import msgpack
 import pytest
 from gazeserve.drivers.scara_kinematics import DEFAULT_GEOMETRY, inverse
 from gazeserve.drivers.sim_operator import SimOperator, SimOperatorConfig
@@ -13,7 +14,7 @@ from gazeserve.drivers.sim_scara import SimScara, SimScaraConfig
 from gazeserve.drivers.sim_task import SimTask, SimTaskConfig
 
 from gazeserve import topics
-from gazeserve.messages import EmergencyStop, EndEffectorPose, Event, MotionCommand, RobotState
+from gazeserve.messages import EmergencyStop, Event, MotionCommand, RobotState
 from gazeserve.sim.arm import ArmParams
 from gazeserve.sim.operator import HandParams, OperatorConfig
 from gazeserve.testing import collect, loopback_bus, running
@@ -27,26 +28,26 @@ async def test_sim_operator_publishes_gaze_at_its_rate_and_the_joystick() -> Non
         joy = bus.subscribe(topics.operator_input("sim-joystick"), maxsize=1024)
         async with running(SimOperator(SimOperatorConfig(seed=1)), bus) as ctx:
             first = await collect(gaze, 1)
-            # garbage positions (NaN passes message validation) are ignored, not fatal
+            # NaN positions on the wire are rejected by decoding and never reach the operator
             nan = float("nan")
-            bus.publish(topics.end_effector("cam"), EndEffectorPose(t=time.monotonic(), source="cam", x_mm=nan, y_mm=0))
-            bus.publish(
-                topics.robot_state("sim"),
-                RobotState(
-                    t=time.monotonic(),
-                    robot="sim",
-                    joints_deg=[0, 0],
-                    ee_x_mm=nan,
-                    ee_y_mm=nan,
-                    keypoints={"elbow": (nan, 1)},
-                ),
-            )
+            bus.publish_raw(
+                "end_effector/cam",
+                msgpack.packb({"kind": "end_effector_pose", "v": 1, "t": time.monotonic(), "source": "cam",
+                               "x_mm": nan, "y_mm": 0.0}),
+            )  # fmt: skip
+            bus.publish_raw(
+                "robot/sim/state",
+                msgpack.packb({"kind": "robot_state", "v": 1, "t": time.monotonic(), "robot": "sim",
+                               "joints_deg": [0.0, 0.0], "ee_x_mm": nan, "ee_y_mm": nan,
+                               "keypoints": {"elbow": [nan, 1.0]}}),
+            )  # fmt: skip
             t0 = time.monotonic()
             await asyncio.sleep(1.0)
             window = time.monotonic() - t0
             samples = first + gaze.drain_nowait()
             inputs = joy.drain_nowait()
             assert ctx.is_alive()
+            assert bus.malformed_total >= 2  # both NaN messages were counted and dropped
     rate = (len(samples) - 1) / window
     assert 90 <= rate <= 140, rate  # 120 Hz nominal; the loop may skip a late tick, never bunch
     ts = [s.t for s in samples]

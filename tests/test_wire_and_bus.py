@@ -172,3 +172,16 @@ async def test_publish_checks_the_topic_type() -> None:
     async with loopback_bus() as bus:
         with pytest.raises(TypeError, match="carries GazeSample"):
             bus.publish(topics.gaze("x"), Event(t=0.0, source="s", name="n"))  # type: ignore[arg-type]
+
+
+def test_poses_and_robot_state_reject_nan() -> None:
+    from gazeserve.messages import EndEffectorPose, RobotState
+
+    with pytest.raises(ValueError, match="x_mm must be finite"):
+        EndEffectorPose(t=0.0, source="cam", x_mm=math.nan, y_mm=0.0)
+    with pytest.raises(ValueError, match="keypoints"):
+        RobotState(
+            t=0.0, robot="r", joints_deg=[0.0, 0.0], ee_x_mm=0.0, ee_y_mm=0.0, keypoints={"elbow": (math.inf, 0)}
+        )
+    with pytest.raises(ValueError, match="joints_deg"):
+        RobotState(t=0.0, robot="r", joints_deg=[math.nan, 0.0], ee_x_mm=0.0, ee_y_mm=0.0)
