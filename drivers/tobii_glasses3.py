@@ -116,6 +116,10 @@ class _G3Connection:
         self.ws = ws
         self._ids = itertools.count(1)
         self._pending: dict[int, asyncio.Future[Any]] = {}
+        self._paths: dict[int, str] = {}
+        #: Signal ids of gaze subscriptions; registered by the reader as the answer arrives, so the
+        #: samples right behind it are not dropped while the requester has yet to run.
+        self.gaze_signals: set[int] = set()
         #: Why the control side closed the socket, when it did.
         self.why: str | None = None
 
@@ -123,6 +127,7 @@ class _G3Connection:
         rid = next(self._ids)
         fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
         self._pending[rid] = fut
+        self._paths[rid] = path
         msg: dict[str, Any] = {"path": path, "method": method, "id": rid}
         if method == "POST":
             msg["body"] = body
@@ -132,6 +137,7 @@ class _G3Connection:
                 return await fut
         finally:
             self._pending.pop(rid, None)
+            self._paths.pop(rid, None)
 
     def resolve(self, msg: dict[str, Any]) -> bool:
         fut = self._pending.get(msg.get("id"))  # type: ignore[arg-type]
@@ -140,7 +146,10 @@ class _G3Connection:
         if "error" in msg:
             fut.set_exception(LinkLost(f"glasses refused request: {msg.get('message', msg['error'])}"))
         else:
-            fut.set_result(msg.get("body"))
+            body = msg.get("body")
+            if self._paths.get(msg["id"]) == GAZE_SIGNAL and isinstance(body, int) and not isinstance(body, bool):
+                self.gaze_signals.add(body)
+            fut.set_result(body)
         return True
 
     def fail_all(self) -> None:
@@ -178,8 +187,7 @@ class TobiiGlasses3(Component):
         except InvalidHandshake as e:
             raise LinkLost(f"websocket handshake with {url} failed: {e}") from None
         g3 = _G3Connection(ws)
-        signal: list[int] = []
-        control = asyncio.create_task(self._control(ctx, g3, signal), name=f"{ctx.name}-g3-control")
+        control = asyncio.create_task(self._control(ctx, g3), name=f"{ctx.name}-g3-control")
         close_why = "websocket closed by the glasses"
         try:
             while True:
@@ -198,7 +206,7 @@ class TobiiGlasses3(Component):
                     state.on_malformed(f"not JSON: {e}")
                     continue
                 if "signal" in msg:
-                    if signal and msg["signal"] == signal[0]:
+                    if msg["signal"] in g3.gaze_signals:
                         self._on_gaze(ctx, topic, msg.get("body"), arrival)
                     continue
                 if not g3.resolve(msg):
@@ -212,7 +220,7 @@ class TobiiGlasses3(Component):
             with contextlib.suppress(Exception):
                 await ws.close()
 
-    async def _control(self, ctx: Context, g3: _G3Connection, signal: list[int]) -> None:
+    async def _control(self, ctx: Context, g3: _G3Connection) -> None:
         """Set the rate, subscribe to gaze, then keep the stream alive; close the socket on failure."""
         cfg = self.config
         try:
@@ -220,14 +228,14 @@ class TobiiGlasses3(Component):
                 ok = await g3.request(GAZE_FREQUENCY, "POST", cfg.gaze_frequency_hz, timeout=cfg.connect_timeout_s)
                 if ok is not True:
                     raise LinkLost(f"glasses refused gaze frequency {cfg.gaze_frequency_hz} Hz")
-            sid = await g3.request(GAZE_SIGNAL, "POST", None, timeout=cfg.connect_timeout_s)
-            if isinstance(sid, bool) or not isinstance(sid, int):
-                raise LinkLost(f"subscribing to {GAZE_SIGNAL} answered {sid!r}, expected a signal id")
-            signal.append(sid)
-            ok = await g3.request(KEEPALIVE, "POST", [], timeout=cfg.connect_timeout_s)
+            # Before subscribing: samples may arrive as soon as the glasses have answered.
             self.clock.reset()  # a new stream may come from a restarted device
             self._held = []
             self.state.rate.reset()
+            sid = await g3.request(GAZE_SIGNAL, "POST", None, timeout=cfg.connect_timeout_s)
+            if isinstance(sid, bool) or not isinstance(sid, int):
+                raise LinkLost(f"subscribing to {GAZE_SIGNAL} answered {sid!r}, expected a signal id")
+            ok = await g3.request(KEEPALIVE, "POST", [], timeout=cfg.connect_timeout_s)
             connected(ctx, self.state, f"gaze signal {sid}")
             while True:
                 if ok is not True:

@@ -53,6 +53,7 @@ async def test_streams_in_host_time_without_loss_at_100hz(shared_data: Path) -> 
             got = await collect(sub, 200, timeout=6)
             h = await wait_health(health, lambda h: h.metrics.get("samples", 0) >= 150)
     check_contract(got, fake)
+    assert got[0].t_device == min(fake.truth), "the samples right behind the subscription answer were dropped"
     assert fake.gaze_frequency == 100
     assert all(s.space == "scene_norm" and s.device == "tobii" for s in got)
     valid = [s for s in got if s.valid]
