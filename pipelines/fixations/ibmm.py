@@ -7,7 +7,9 @@ velocity distributions are log-normal-like, so two Gaussians fit them far better
 scale), and it is
 
 - **fit from a calibration stretch**: the first ``calibration_s`` seconds of the stream (EM; until
-  then the decision falls back to a fixed ``fallback_threshold``), or given up front
+  then the decision falls back to a fixed ``fallback_threshold``; a fit that does not separate slow
+  from fast movement — a stretch without saccades — is refused and the stretch extended), or given
+  up front
   (``VelocityMixture.fit`` on a calibration recording, passed as ``params.mixture``);
 - **adapted online** (``adapt_rate`` > 0): a stochastic EM step per sample with that forgetting
   factor, so slow drifts in noise level are followed with fixed work per sample.
@@ -118,8 +120,9 @@ class VelocityMixture:
 class IBMMParams(VelocityParams):
     """I-BMM settings (velocities in space units/s)."""
 
-    calibration_s: float = Field(default=5.0, gt=0, description="fit the mixture on this first stretch")
+    calibration_s: float = Field(default=2.0, gt=0, description="fit the mixture on this first stretch")
     fallback_threshold: float = Field(default=30.0, gt=0, description="I-VT threshold until the fit exists")
+    min_separation: float = Field(default=10.0, gt=1, description="fast/slow median ratio a fit must reach")
     adapt_rate: float = Field(default=0.0, ge=0, lt=1, description="online EM forgetting factor per sample")
     mixture: MixtureParams | None = Field(default=None, description="a mixture fitted beforehand")
 
@@ -150,15 +153,14 @@ class IBMMDetector(VelocityDetector):
     def _start(self) -> None:
         super()._start()
         self._calib_n = max(20, round(self.params.calibration_s / (self.dt or 0.001)))
+        self._calib_n0 = self._calib_n
 
     def observe_velocity(self, v: float) -> None:
         m = self.mixture
         if not m.fitted_:
             self._calib.append(v)
             if self._calib_n is not None and len(self._calib) >= self._calib_n:
-                m.fit(np.array(self._calib))
-                self._calib = []
-                self._refresh()
+                self._try_fit()
             return
         if self._eta > 0.0:
             # one stochastic EM step: responsibilities, then exponentially forgetting moments
@@ -181,6 +183,25 @@ class IBMMDetector(VelocityDetector):
                     m.variances_[::-1].copy(),
                 )
             self._refresh()
+
+    def _try_fit(self) -> None:
+        """Fit the calibration stretch; accept only a mixture that separates fixations from saccades.
+
+        A stretch without (enough) saccades splits the fixation noise and its tail into two components;
+        such a fit is refused — the components' medians must differ by ``min_separation`` times —
+        and calibration continues on a stretch twice as long (up to 8× ``calibration_s``).
+        """
+        m = VelocityMixture(n_iter=self.mixture.n_iter, tol=self.mixture.tol).fit(np.array(self._calib))
+        assert self._calib_n is not None
+        if m.means_[1] - m.means_[0] >= math.log10(self.params.min_separation):
+            self.mixture = m
+            self._calib = []
+            self._refresh()
+        elif self._calib_n < 8 * self._calib_n0:
+            self._calib_n *= 2
+        else:
+            self._calib = []  # give up: stay with the fallback threshold
+            self._calib_n = None
 
     def is_slow(self, v: float) -> bool:
         if not self.mixture.fitted_:

@@ -35,6 +35,9 @@ class VelocityParams(DetectorParams):
     """Velocity-based detector settings (units of the detection space per second)."""
 
     velocity_window_ms: float = Field(default=11.0, gt=0, description="Savitzky–Golay window (order 2)")
+    min_window_samples: int = Field(
+        default=5, ge=3, description="at least this many samples in the velocity window (low-rate trackers)"
+    )
     min_saccade_ms: float = Field(default=4.0, ge=0, description="faster stretches shorter than this are noise")
     saccade_peak: float = Field(default=30.0, gt=0, description="a fast stretch peaking above this is a saccade")
     pso_window_ms: float = Field(default=20.0, ge=0, description="PSO settling window after a saccade")
@@ -70,7 +73,7 @@ class VelocityDetector(StreamingDetector):
     def _start(self) -> None:
         dt = self.dt or 0.001
         rate = 1.0 / dt
-        n = window_samples(self.params.velocity_window_ms, rate)
+        n = max(window_samples(self.params.velocity_window_ms, rate), self.params.min_window_samples | 1)
         self._vel = StreamingVelocity(n, dt)
         self._ring = [(0.0, 0.0, 0.0, False, 0.0, None, None)] * n
         self._n_spike = max(1, round(self.params.min_saccade_ms * rate / 1000.0))
