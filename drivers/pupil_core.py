@@ -31,7 +31,6 @@ import collections
 import logging
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -40,13 +39,14 @@ import zmq
 import zmq.asyncio
 from gazeserve.drivers.clock_sync import ClockProbe, MidpointClockSync
 from gazeserve.drivers.link import DriverConfig, LinkLost, LinkState, connected, first_failure, run_link
+from gazeserve.pipelines.plane_mapping import Surface, thesis_surface
 from pydantic import Field, ValidationError
 
 from gazeserve import topics
 from gazeserve.component import Component, Context
 from gazeserve.messages import Fixation, GazeSample
 
-__all__ = ["FixationMerger", "MergedFixation", "PupilCore", "PupilCoreConfig", "plane_mapper"]
+__all__ = ["FixationMerger", "MergedFixation", "PupilCore", "PupilCoreConfig"]
 
 log = logging.getLogger("gazeserve.drivers.pupil_core")
 
@@ -63,6 +63,8 @@ class PupilCoreConfig(DriverConfig):
     blinks: bool = False
     #: A tracked surface (``surfaces.<name>``); when set, gaze is taken from it, mapped to the plane.
     surface: str | None = None
+    #: Where that surface's corners lie on the robot plane, mm (default: the thesis LED surface).
+    surface_geometry: Surface = Field(default_factory=thesis_surface)
     #: ``t`` probes per clock measurement and how often to re-measure.
     clock_probes: int = Field(default=8, ge=1)
     remeasure_s: float = Field(default=2.0, gt=0)
@@ -73,42 +75,6 @@ class PupilCoreConfig(DriverConfig):
 
 
 # --- plane mapping ------------------------------------------------------------------------------
-def _thesis_plane(xn: float, yn: float) -> tuple[float, float]:
-    """The thesis rig's surface→plane map: X = (0.5 − Xn)·404, Y = 43 + (1 − Yn)·280 (mm)."""
-    return (0.5 - xn) * 404.0, 43.0 + (1.0 - yn) * 280.0
-
-
-def plane_mapper() -> Callable[[float, float], tuple[float, float]]:
-    """Surface-normalized → plane mm: ``pipelines.plane_mapping.thesis_surface()`` when present.
-
-    The pipeline module is imported lazily (it may not be installed in a minimal build); its mapping
-    is checked against the thesis formula at a few points before it is trusted, and the formula is
-    used otherwise.
-    """
-    try:
-        from gazeserve.pipelines import plane_mapping  # type: ignore[attr-defined]
-
-        surf = plane_mapping.thesis_surface()
-    except Exception:
-        return _thesis_plane
-    for name in ("surface_to_plane", "to_plane", "map_point", "map", "__call__"):
-        fn = getattr(surf, name, None)
-        if not callable(fn):
-            continue
-
-        def call(xn: float, yn: float, fn: Any = fn) -> tuple[float, float]:
-            r = fn(xn, yn)
-            return float(r[0]), float(r[1])
-
-        try:
-            if all(math.dist(call(x, y), _thesis_plane(x, y)) < 1.0 for x, y in ((0.5, 0.5), (0.0, 0.0), (1.0, 0.3))):
-                return call
-        except Exception:
-            continue
-    log.info("plane_mapping.thesis_surface() has no usable point mapping; using the thesis formula")
-    return _thesis_plane
-
-
 # --- fixation merging ---------------------------------------------------------------------------
 @dataclass
 class MergedFixation:
@@ -232,7 +198,7 @@ class PupilCore(Component):
         self.state = state = LinkState(endpoint)
         self.clock = MidpointClockSync(window=max(16, cfg.clock_probes * 2), remeasure_s=cfg.remeasure_s)
         self.merger = FixationMerger(cfg.fixation_close_s)
-        self.to_plane = plane_mapper() if cfg.surface else _thesis_plane
+        self.to_plane = cfg.surface_geometry.to_plane_point
         # Recent surface gaze (Pupil time s, plane mm), to put fixations on the plane.
         self._plane_trail: collections.deque[tuple[float, float, float]] = collections.deque(maxlen=2000)
 

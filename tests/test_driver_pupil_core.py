@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 from gazeserve.drivers.fakes.pupil_remote_fake import PupilDatum, PupilRemoteFake, datums_from_recording
-from gazeserve.drivers.pupil_core import FixationMerger, PupilCore, PupilCoreConfig, plane_mapper
+from gazeserve.drivers.pupil_core import FixationMerger, PupilCore, PupilCoreConfig
 
 from gazeserve import topics
 from gazeserve.messages import Fixation, GazeSample, Health
@@ -98,14 +98,11 @@ async def test_surface_gaze_goes_to_the_plane(neon_datums: list[PupilDatum]) -> 
         sub = bus.subscribe(topics.gaze("pupil"), maxsize=4096)
         async with running(driver_for(fake, surface="table", fixations=False), bus):
             got = await collect(sub, 100, timeout=6)
-    to_plane = plane_mapper()
     assert all(s.space == "surface_norm" and s.plane_x_mm is not None for s in got)
     for s in got:
-        px, py = to_plane(s.x, s.y)
-        assert (s.plane_x_mm, s.plane_y_mm) == pytest.approx((px, py))
+        # The default surface is the thesis LED surface: X = (0.5 − Xn)·404, Y = 43 + (1 − Yn)·280 mm.
+        assert (s.plane_x_mm, s.plane_y_mm) == pytest.approx(((0.5 - s.x) * 404.0, 43.0 + (1.0 - s.y) * 280.0))
     check_contract(got, fake)
-    # The thesis mapping at the surface centre: X = 0, Y = 43 + 140.
-    assert to_plane(0.5, 0.5) == pytest.approx((0.0, 183.0), abs=1.0)
 
 
 async def test_fixations_on_a_surface_get_plane_positions(neon_datums: list[PupilDatum]) -> None:
