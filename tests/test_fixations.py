@@ -213,19 +213,24 @@ def test_streaming_velocity_matches_batch() -> None:
     y = np.cumsum(rng.normal(0, 0.1, 300))
     ok = np.ones(300, bool)
     ok[100:103] = False
+    t[200:] += 0.01  # a 10 ms time gap
     sv = StreamingVelocity(11, 0.001)
     got = np.full(300, np.nan)
     for i in range(300):
         r = sv.push(t[i], x[i], y[i], bool(ok[i]))
         if r:
             got[r[0]] = r[1]
+    for i, v in sv.tail():
+        got[i] = v
     want = batch_velocity(t, x, y, ok, 11, 0.001)
     np.testing.assert_allclose(got, want, rtol=1e-12, equal_nan=True)
-    assert np.isnan(want[95:108]).all() and np.isfinite(want[108])
+    # only the missing samples lack a velocity; their neighbours use the valid side of the window
+    assert np.isnan(want[100:103]).all()
+    assert np.isfinite(np.delete(want, [100, 101, 102])).all()
     # a straight line at 10 units/s gives 10 units/s
     tl = np.arange(50) * 0.001
     v = batch_velocity(tl, 10 * tl, 0 * tl, np.ones(50, bool), 11, 0.001)
-    np.testing.assert_allclose(v[5:-5], 10.0)
+    np.testing.assert_allclose(v, 10.0)
 
 
 def test_angular_dispersion_close_to_exact_pairwise_angle() -> None:

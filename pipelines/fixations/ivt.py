@@ -100,11 +100,6 @@ class VelocityDetector(StreamingDetector):
         self._i += 1
         r = vel.push(t, x, y, valid)
         if r is None:
-            # the first half-window of samples never gets a velocity estimate
-            if self._i > vel.h:
-                i = self._i - 1 - vel.h
-                s = self._ring[i % n]
-                return self.step(i, s[0], s[1], s[2], s[3], math.nan, s[4], s[5], s[6])
             return []
         i, v = r
         s = self._ring[i % n]
@@ -143,10 +138,10 @@ class VelocityDetector(StreamingDetector):
         out: list[FixationEvent] = []
         vel = self._vel
         if vel is not None:
-            # samples still held by the lag: step them without a velocity
-            for i in range(max(0, self._i - vel.h), self._i):
+            # samples still held by the lag
+            for i, v in vel.tail():
                 s = self._ring[i % vel.n]
-                out += self.step(i, s[0], s[1], s[2], s[3], math.nan, s[4], s[5], s[6])
+                out += self.step(i, s[0], s[1], s[2], s[3], v, s[4], s[5], s[6])
         self._end(self._cur, out)
         self._cur = None
         self._spike = []
