@@ -10,12 +10,27 @@ Who decides "reached": this queue, and only this queue. It watches the end-effec
 and/or robot state) and moves a goal to *reached* once the end-effector comes within ``reach_mm``
 (10 mm, the thesis's visiting radius) of it. The motion controller only follows ``current``; that
 keeps one owner for the queue state, and it works the same whether the robot or the operator moved
-the arm there. Passing within reach of a *queued* goal marks it reached too (the LED was visited).
-The controller can still veto a goal it cannot reach: an ``Event`` named ``goal_rejected`` with
+the arm there. Passing within reach of any other active goal marks it reached too (the LED was
+visited), whether it was queued or not.
+Beyond the thesis (``policy="latest"``, the default; ``"fifo"`` is the thesis's queue): gaze that
+moves on withdraws what it no longer supports, which is what keeps planning glances at other LEDs
+from becoming goals the robot acts on.
+
+- At most one goal waits behind the current one: a newer potential goal replaces it, and an eligible
+  fixation on the current goal withdraws it (attention came back).
+- A goal that just became current is *tentative* until gaze confirms it — one fixation on it
+  lasting ``confirm_dwell_ms`` or ``confirm_fixations`` distinct fixations on it (a goal model's
+  probability above threshold confirms at once). While tentative, a potential goal on another LED
+  replaces it (the robot, still ramping in, turns smoothly). Once confirmed the current goal is
+  committed and stays until reached or rejected.
+
+A withdrawn or replaced goal is not "known" any more and can be queued again later. The
+controller can still veto a goal it cannot reach: an ``Event`` named ``goal_rejected`` with
 ``data["goal"]`` drops that goal from the queue (reason ``rejected``).
 
-State is published on ``topics.goal_queue()`` on every change (``reason`` says which) and once a
-second; the queryable ``goal/queue/reset`` empties it for a new trial and replies with the new state.
+State is published on ``topics.goal_queue()`` on every change (``reason`` says which; it starts
+with ``tentative:`` while the current goal awaits confirmation) and once a second; the queryable
+``goal/queue/reset`` empties it for a new trial and replies with the new state.
 """
 
 from __future__ import annotations
@@ -23,6 +38,7 @@ from __future__ import annotations
 import asyncio
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 from pydantic import Field
 
@@ -58,6 +74,13 @@ class GoalQueueConfig(ComponentConfig):
     probability_threshold: float = Field(default=0.8, gt=0.0, le=1.0)
     #: Minimum evidence a model must have seen before its best goal counts.
     min_evidence: int = Field(default=1, ge=0)
+    #: ``latest``: one waiting goal, replaced by newer gaze, tentative current goal (see above);
+    #: ``fifo``: the thesis's first-in-first-out queue.
+    policy: Literal["latest", "fifo"] = "latest"
+    #: ``latest``: a fixation this long on the current goal commits it, ms.
+    confirm_dwell_ms: float = Field(default=800.0, gt=0.0)
+    #: ``latest``: this many distinct fixations on the current goal commit it.
+    confirm_fixations: int = Field(default=3, ge=1)
     #: Whether labeled fixations feed the queue (switch off to run on a model alone).
     use_fixations: bool = True
     #: The end-effector within this distance of a goal reaches it, mm (thesis: 10 mm).
@@ -79,6 +102,9 @@ class GoalQueueCore:
     """
 
     reach_mm: float = 10.0
+    policy: Literal["latest", "fifo"] = "latest"
+    confirm_dwell_ms: float = 800.0
+    confirm_fixations: int = 3
     min_confidence: float = 0.6
     probability_threshold: float = 0.8
     min_evidence: int = 1
@@ -90,6 +116,16 @@ class GoalQueueCore:
     #: Host time each goal entered the queue (for latency figures), s.
     queued_at: dict[str, float] = field(default_factory=dict)
     rejected: list[str] = field(default_factory=list)
+    #: Host time the current goal became current, s.
+    current_since: float | None = None
+    #: Goals withdrawn or replaced before they were reached (for figures), in order.
+    withdrawn: list[str] = field(default_factory=list)
+    #: Whether the current goal is committed (``latest``: confirmed by gaze; ``fifo``: always).
+    confirmed: bool = False
+    _now: float = 0.0
+    #: goal → (fixations seen on it, longest of them in ms): the evidence that confirms a goal.
+    _evidence: dict[str, tuple[set[tuple[str, int]], float]] = field(default_factory=dict)
+    _confirmed_ahead: set[str] = field(default_factory=set)
 
     # --- scene -----------------------------------------------------------------------------------
     def set_scene(self, goals: list[Goal]) -> bool:
@@ -110,46 +146,110 @@ class GoalQueueCore:
         return g is not None and g.active
 
     # --- potential goals -------------------------------------------------------------------------
-    def offer(self, goal_id: str, t: float, reason: str = "offered") -> bool:
-        """Queue ``goal_id`` unless it is current, queued, reached, rejected or not an active goal."""
+    def offer(self, goal_id: str, t: float, reason: str = "offered", *, confirmed: bool = False) -> bool:
+        """Queue ``goal_id`` unless it is current, queued, reached, rejected or not an active goal.
+
+        ``confirmed`` marks evidence strong enough to commit the goal at once (a goal model's
+        probability above threshold). Returns True when the state changed.
+        """
+        self._now = max(self._now, t)
         if not self._active(goal_id):
             return False
+        latest = self.policy == "latest"
+        if goal_id == self.current:
+            changed = False
+            if confirmed and not self.confirmed:
+                self.confirmed = True
+                self.reason = "confirmed"
+                changed = True
+            if latest and self.queued:  # attention is back on the current goal: drop the glance
+                self.withdrawn += self.queued
+                self.queued = []
+                self.reason = "withdrawn"
+                changed = True
+            return changed
         if self.is_known(goal_id):
             return False
-        self.queued.append(goal_id)
         self.queued_at[goal_id] = t
+        if latest and self.current is not None and not self.confirmed:
+            self.withdrawn.append(self.current)
+            self.current = goal_id
+            self.current_since = t
+            self.confirmed = confirmed or self._evidence_confirms(goal_id)
+            self.reason = "replaced"
+            return True
+        if latest:
+            self.withdrawn += self.queued
+            self.queued = [goal_id]
+        else:
+            self.queued.append(goal_id)
+        if confirmed:
+            self._confirmed_ahead.add(goal_id)
         self._promote()
         self.reason = reason
         return True
 
+    def committed(self, t: float | None = None) -> bool:
+        """True when there is a current goal that newer gaze can no longer replace."""
+        return self.current is not None and (self.policy == "fifo" or self.confirmed)
+
+    def _evidence_confirms(self, goal_id: str) -> bool:
+        keys, dwell_ms = self._evidence.get(goal_id, (set(), 0.0))
+        return goal_id in self._confirmed_ahead or (
+            len(keys) >= self.confirm_fixations or dwell_ms >= self.confirm_dwell_ms - 1e-6
+        )
+
     def on_fixation(self, lf: LabeledFixation) -> bool:
-        """Thesis Algorithm 1: an eligible, confident fixation on a goal is a potential goal."""
+        """Thesis Algorithm 1: an eligible, confident fixation on a goal is a potential goal.
+
+        Under ``latest`` it is also evidence: a fixation lasting ``confirm_dwell_ms``, or
+        ``confirm_fixations`` distinct fixations, on the current goal commit it.
+        """
         fx = lf.fixation
         if lf.goal is None or not fx.goal_eligible or fx.confidence < self.min_confidence:
             return False
-        return self.offer(lf.goal, lf.t, "fixation")
+        keys, dwell = self._evidence.get(lf.goal, (set(), 0.0))
+        keys.add((fx.device, fx.id))
+        self._evidence[lf.goal] = (keys, max(dwell, fx.duration_ms))
+        changed = self.offer(lf.goal, lf.t, "fixation")
+        if lf.goal == self.current and not self.confirmed and self._evidence_confirms(lf.goal):
+            self.confirmed = True
+            self.reason = "confirmed"
+            changed = True
+        return changed
 
     def on_probabilities(self, gp: GoalProbabilities) -> bool:
-        """A model's best goal above the threshold, with enough evidence, is a potential goal."""
+        """A model's best goal above the threshold, with enough evidence, is a potential goal.
+
+        The model has already weighed the evidence, so such a goal is committed at once.
+        """
         best, p = gp.best()
         if best is None or p < self.probability_threshold or gp.evidence < self.min_evidence:
             return False
-        return self.offer(best, gp.t, f"probabilities:{gp.model}")
+        return self.offer(best, gp.t, f"probabilities:{gp.model}", confirmed=True)
 
     # --- reaching ----------------------------------------------------------------------------------
     def on_position(self, x_mm: float, y_mm: float, t: float) -> bool:
-        """The end-effector at (x, y): the current goal, or a queued one, within reach is reached."""
+        """The end-effector at (x, y): every active goal within reach is reached (visited).
+
+        That includes goals that were never queued — the operator took the arm there by hand — so a
+        glance back at an LED just visited does not queue it again.
+        """
         if not (math.isfinite(x_mm) and math.isfinite(y_mm)):
             return False
+        self._now = max(self._now, t)
         hit = [
-            gid
-            for gid in [*([self.current] if self.current else []), *self.queued]
-            if math.hypot(self.goals[gid].x_mm - x_mm, self.goals[gid].y_mm - y_mm) <= self.reach_mm
+            g.id
+            for g in self.goals.values()
+            if g.active and g.id not in self.reached and math.hypot(g.x_mm - x_mm, g.y_mm - y_mm) <= self.reach_mm
         ]
         if not hit:
             return False
         for gid in hit:
-            self._mark_reached(gid)
+            if gid == self.current or gid in self.queued:
+                self._mark_reached(gid)
+            else:
+                self.reached.append(gid)
         self.reason = "reached"
         return True
 
@@ -185,6 +285,8 @@ class GoalQueueCore:
     def _promote(self) -> None:
         if self.current is None and self.queued:
             self.current = self.queued.pop(0)
+            self.current_since = self._now
+            self.confirmed = self._evidence_confirms(self.current)
 
     def reset(self) -> bool:
         """Empty everything for a new trial."""
@@ -192,7 +294,12 @@ class GoalQueueCore:
         self.queued = []
         self.reached = []
         self.rejected = []
+        self.withdrawn = []
         self.queued_at = {}
+        self.current_since = None
+        self.confirmed = False
+        self._evidence = {}
+        self._confirmed_ahead = set()
         self.reason = "reset"
         return True
 
@@ -201,8 +308,13 @@ class GoalQueueCore:
         return goal_id == self.current or goal_id in self.queued or goal_id in self.reached or goal_id in self.rejected
 
     def state(self, t: float) -> GoalQueueState:
+        """The published state. While the current goal is tentative, ``reason`` starts with
+        ``tentative:`` (the motion controller waits for confirmation before acting on it)."""
+        reason = self.reason
+        if self.current is not None and not self.committed():
+            reason = f"tentative:{reason}"
         return GoalQueueState(
-            t=t, current=self.current, queued=list(self.queued), reached=list(self.reached), reason=self.reason
+            t=t, current=self.current, queued=list(self.queued), reached=list(self.reached), reason=reason
         )
 
 
@@ -217,6 +329,9 @@ class GoalQueue(Component):
         self.cfg: GoalQueueConfig = self.config  # type: ignore[assignment]
         self.core = GoalQueueCore(
             reach_mm=self.cfg.reach_mm,
+            policy=self.cfg.policy,
+            confirm_dwell_ms=self.cfg.confirm_dwell_ms,
+            confirm_fixations=self.cfg.confirm_fixations,
             min_confidence=self.cfg.min_confidence,
             probability_threshold=self.cfg.probability_threshold,
             min_evidence=self.cfg.min_evidence,

@@ -67,8 +67,8 @@ class MotionControllerConfig(ComponentConfig):
     #: Goal model whose probability of the current goal ramps assistance (``None``: full confidence).
     confidence_model: str | None = None
     tick_hz: float = Field(default=100.0, gt=0, le=1000)
-    max_speed_mm_s: float = Field(default=150.0, gt=0)
-    max_accel_mm_s2: float = Field(default=600.0, gt=0)
+    max_speed_mm_s: float = Field(default=300.0, gt=0)
+    max_accel_mm_s2: float = Field(default=1500.0, gt=0)
     #: Assistance grows from 0 to 1 over this long after attaching, s (0: at once, like the thesis).
     ramp_s: float = Field(default=0.3, ge=0)
     #: Top speed at assist 0, as a fraction of ``max_speed_mm_s`` (the ramp starts here).
@@ -81,6 +81,18 @@ class MotionControllerConfig(ComponentConfig):
     hold_s: float = Field(default=0.02, ge=0)
     reattach_after_s: float = Field(default=0.2, ge=0)
     command_ttl_s: float = Field(default=0.1, gt=0)
+    #: Act on a current goal the queue still calls tentative (``tentative:`` reason) — at the risk
+    #: of pulling toward a planning glance; off: wait until gaze confirmed it.
+    act_on_tentative: bool = True
+    #: Act on a tentative goal only once the operator has started moving the arm toward it
+    #: (end-effector faster than ``onset_speed_mm_s`` while detached, within ``onset_cone_deg``):
+    #: planning glances at rest, and glances the hand does not follow, are left alone.
+    tentative_needs_onset: bool = True
+    onset_speed_mm_s: float = Field(default=20.0, gt=0)
+    #: …and moving within this angle of the direction to the goal, deg (the hand agrees with the eyes).
+    onset_cone_deg: float = Field(default=45.0, gt=0, le=180)
+    #: Assistance factor while the current goal is tentative (scales the ramp; 1: no difference).
+    tentative_assist: float = Field(default=1.0, ge=0, le=1)
     #: Whether gaze must be fresh (off for a run without an eye tracker).
     require_gaze: bool = True
 
@@ -111,10 +123,13 @@ class MotionControllerCore:
         self.goals: dict[str, Goal] = {g.id: g for g in goals or []}
         self.mode: Mode = "detached"
         self.current: str | None = None
+        self.tentative = False
         self.seq = 0
         self.last_gaze_t: float | None = None
         self.last_pose_t: float | None = None
         self.pose: tuple[float, float] | None = None
+        self.ee_velocity = (0.0, 0.0)
+        self._speed_ref: tuple[float, float, float] | None = None
         self.confidence: dict[str, float] = {}
         self.setpoint: tuple[float, float] | None = None
         self.velocity = (0.0, 0.0)
@@ -140,11 +155,21 @@ class MotionControllerCore:
         """The end-effector was seen at (x, y) mm at host time ``t``; a lost marker does not count."""
         if not tracked or not (math.isfinite(x_mm) and math.isfinite(y_mm)):
             return
+        if self.pose is not None and self.last_pose_t is not None and t > self.last_pose_t:
+            # Speed over at least ~50 ms, so tracker noise does not look like a movement onset.
+            if self._speed_ref is None or t - self._speed_ref[2] > 0.2:
+                self._speed_ref = (self.pose[0], self.pose[1], self.last_pose_t)
+            rx, ry, rt = self._speed_ref
+            if t - rt >= 0.05:
+                self.ee_velocity = ((x_mm - rx) / (t - rt), (y_mm - ry) / (t - rt))
+                self._speed_ref = (x_mm, y_mm, t)
         self.pose = (x_mm, y_mm)
         self.last_pose_t = t if self.last_pose_t is None else max(self.last_pose_t, t)
 
     def on_queue(self, state: GoalQueueState) -> None:
         self.current = state.current
+        # The goal queue marks a current goal that gaze has not confirmed yet (``tentative:``).
+        self.tentative = state.current is not None and state.reason.startswith("tentative")
 
     def on_probabilities(self, gp: GoalProbabilities) -> None:
         self.confidence = dict(zip(gp.goals, gp.probabilities, strict=True))
@@ -203,6 +228,21 @@ class MotionControllerCore:
     def _ik(self, x: float, y: float) -> tuple[float, float]:
         return inverse(self.geom, x, y, self.cfg.elbow)
 
+    def _operator_heads_for(self, goal: Goal) -> bool:
+        """The operator moves the (detached) arm toward ``goal``: fast enough, within the cone."""
+        c = self.cfg
+        if not c.tentative_needs_onset:
+            return True
+        if self.pose is None:
+            return False
+        vx, vy = self.ee_velocity
+        speed = math.hypot(vx, vy)
+        dx, dy = goal.x_mm - self.pose[0], goal.y_mm - self.pose[1]
+        dist = math.hypot(dx, dy)
+        if speed < c.onset_speed_mm_s or dist < 1e-6:
+            return False
+        return (vx * dx + vy * dy) / (speed * dist) >= math.cos(math.radians(c.onset_cone_deg))
+
     def _assist_level(self, now: float) -> float:
         c = self.cfg
         t_ramp = 1.0 if c.ramp_s <= 0 or self.attached_at is None else min(1.0, (now - self.attached_at) / c.ramp_s)
@@ -211,7 +251,8 @@ class MotionControllerCore:
         else:
             p = self.confidence.get(self.current, 0.0)
             conf_ramp = min(1.0, max(0.0, (p - c.confidence_low) / (c.confidence_high - c.confidence_low)))
-        return t_ramp * conf_ramp
+        tentative = c.tentative_assist if self.tentative else 1.0
+        return t_ramp * conf_ramp * tentative
 
     # --- the loop ------------------------------------------------------------------------------------
     def tick(self, now: float) -> list[MotionCommand]:
@@ -232,6 +273,11 @@ class MotionControllerCore:
             return [self._cmd(now, "detach")]
 
         goal = self.goals.get(self.current) if self.current is not None else None
+        if goal is not None and self.tentative and self.mode == "detached":
+            # Not a goal yet: wait for the queue to confirm it, or (if allowed) for the operator
+            # to start the move themselves.
+            if not (self.cfg.act_on_tentative and self._operator_heads_for(goal)):
+                goal = None
         if goal is None:
             if self.mode == "attached":
                 self.mode = "detached"

@@ -26,7 +26,9 @@ GOALS = [
 ]
 
 
-def _lf(goal: str | None, t: float = 1.0, *, eligible: bool = True, confidence: float = 1.0, fid: int = 1):
+def _lf(
+    goal: str | None, t: float = 1.0, *, eligible: bool = True, confidence: float = 1.0, fid: int = 1, dur: float = 0.1
+):
     g = next((g for g in GOALS if g.id == goal), None)
     x, y = (g.x_mm, g.y_mm) if g else (0.0, 0.0)
     fx = Fixation(
@@ -34,7 +36,7 @@ def _lf(goal: str | None, t: float = 1.0, *, eligible: bool = True, confidence: 
         device="sim",
         id=fid,
         status="open",
-        start_t=t - 0.1,
+        start_t=t - dur,
         end_t=t,
         x=0.5,
         y=0.5,
@@ -46,8 +48,9 @@ def _lf(goal: str | None, t: float = 1.0, *, eligible: bool = True, confidence: 
     return LabeledFixation(t=t, fixation=fx, label=goal or "none", group=f"goal:{goal}" if goal else "none", goal=goal)
 
 
-def _core() -> GoalQueueCore:
-    core = GoalQueueCore()
+def _core(**kw) -> GoalQueueCore:
+    """The thesis's FIFO queue unless told otherwise."""
+    core = GoalQueueCore(**({"policy": "fifo"} | kw))
     core.set_scene(GOALS)
     return core
 
@@ -101,6 +104,14 @@ def test_passing_a_queued_goal_reaches_it() -> None:
     assert core.current == "a" and core.queued == ["b"] and core.reached == ["c"]
 
 
+def test_visited_by_hand_is_reached_and_not_queued_later() -> None:
+    core = _core()
+    assert core.on_position(100.0, 104.0, 1.0)  # the operator passes c, which nobody queued
+    assert core.reached == ["c"] and core.current is None
+    assert not core.on_fixation(_lf("c", 1.2))  # a glance back at it is no goal
+    assert not core.on_position(150.0, 250.0, 1.3)  # inactive goals are never visited
+
+
 def test_probabilities_above_threshold_with_evidence() -> None:
     core = _core()
     low = GoalProbabilities(t=1.0, model="hmm", goals=["a", "b"], probabilities=[0.3, 0.7], evidence=3)
@@ -131,6 +142,51 @@ def test_reject_and_reset_and_scene_change() -> None:
     assert core.on_fixation(_lf("a"))
 
 
+def test_latest_policy_tentative_current_is_replaced_until_gaze_confirms_it() -> None:
+    core = _core(policy="latest", confirm_dwell_ms=350.0, confirm_fixations=2)
+    assert core.on_fixation(_lf("a", 1.0, fid=1))  # a planning glance becomes a tentative current
+    assert core.current == "a" and not core.committed()
+    assert core.on_fixation(_lf("b", 1.3, fid=2))  # another goal: replaces the tentative one
+    assert core.current == "b" and core.queued == [] and core.withdrawn == ["a"]
+    assert core.reason == "replaced"
+    assert core.on_fixation(_lf("b", 1.55, fid=2, dur=0.35))  # the same fixation, now 350 ms long
+    assert core.committed() and core.reason == "confirmed"
+    assert core.on_fixation(_lf("c", 1.8, fid=3))  # committed: c waits behind it
+    assert core.current == "b" and core.queued == ["c"]
+
+
+def test_latest_policy_repeated_fixations_confirm() -> None:
+    core = _core(policy="latest")  # defaults: 3 fixations or one of 800 ms
+    core.on_fixation(_lf("a", 1.0, fid=1))
+    core.on_fixation(_lf("a", 1.5, fid=2))
+    assert not core.committed() and core.state(1.5).reason.startswith("tentative:")
+    core.on_fixation(_lf("a", 2.0, fid=3))
+    assert core.committed() and core.current == "a" and core.state(2.0).reason == "confirmed"
+
+
+def test_probabilities_commit_at_once() -> None:
+    core = _core(policy="latest")
+    gp = GoalProbabilities(t=1.0, model="fusion", goals=["a", "b"], probabilities=[0.05, 0.95], evidence=4)
+    assert core.on_probabilities(gp)
+    assert core.current == "b" and core.committed()
+    assert not core.on_fixation(_lf("a", 1.1, fid=9)) or core.current == "b"
+
+
+def test_latest_policy_one_waiting_goal_withdrawn_by_newer_gaze() -> None:
+    core = _core(policy="latest", confirm_fixations=1)  # every goal is committed at once
+    core.on_fixation(_lf("a", 1.0))
+    core.on_fixation(_lf("b", 1.2, fid=2))
+    assert core.queued == ["b"]
+    core.on_fixation(_lf("c", 1.4, fid=3))  # a newer potential goal replaces the waiting one
+    assert core.queued == ["c"] and core.withdrawn == ["b"]
+    assert core.on_fixation(_lf("a", 1.6, fid=4))  # back on the current goal: the glance is withdrawn
+    assert core.queued == [] and core.reason == "withdrawn"
+    assert core.on_fixation(_lf("b", 1.8, fid=5))  # a withdrawn goal may be queued again
+    assert core.queued == ["b"]
+    assert core.on_position(-100.0, 100.0, 2.0)
+    assert core.current == "b" and core.current_since == 2.0 and core.reached == ["a"]
+
+
 async def _next_state(sub, pred, timeout: float = 3.0) -> GoalQueueState:
     async with asyncio.timeout(timeout):
         while True:
@@ -143,7 +199,8 @@ async def test_component_on_bus_queue_reach_reset() -> None:
     scene = Scene(t=0.0, goals=GOALS)
     async with loopback_bus() as bus:
         states = bus.subscribe(topics.goal_queue())
-        async with running(GoalQueue(GoalQueueConfig(republish_s=5.0)), bus, "goal-queue", scene):
+        cfg = GoalQueueConfig(republish_s=5.0, policy="fifo")
+        async with running(GoalQueue(cfg), bus, "goal-queue", scene):
             await _next_state(states, lambda s: s.reason == "start")
             bus.publish(topics.labeled_fixation("sim"), _lf("b", 1.0))
             bus.publish(topics.labeled_fixation("sim"), _lf("c", 1.1, fid=2))

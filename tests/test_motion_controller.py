@@ -170,6 +170,27 @@ def test_assistance_ramps_with_time_and_confidence() -> None:
     assert w.step(1)[0].assist == pytest.approx(1.0)
 
 
+def test_tentative_goal_waits_for_the_hand_to_head_for_it() -> None:
+    core = _core()
+    w = World(core, start=(0.0, 150.0))  # goal a is at (150, 100): to the right
+    core.on_queue(GoalQueueState(t=0, current="a", reason="tentative:fixation"))
+    assert w.step(20) == []  # the operator's hand rests: a planning glance is left alone
+    for _ in range(10):  # the hand moves away from a (to the left): still nothing
+        w.ee = (w.ee[0] - 1.0, w.ee[1])
+        assert w.step(1) == []
+    cmds: list[MotionCommand] = []
+    for _ in range(10):  # now toward a
+        w.ee = (w.ee[0] + 1.0, w.ee[1] - 0.3)
+        if cmds := w.step(1):
+            break
+    assert cmds and cmds[0].mode == "attach"
+    # Confirmed goals are acted on at once, hand or not.
+    core2 = _core()
+    w2 = World(core2)
+    core2.on_queue(GoalQueueState(t=0, current="a", reason="confirmed"))
+    assert [c.mode for c in w2.step(1)] == ["attach"]
+
+
 def test_unreachable_attach_pose_does_not_attach() -> None:
     core = _core()
     w = World(core, start=(0.0, -300.0))  # behind the base: no solution within the servo limits
