@@ -28,7 +28,9 @@ A withdrawn or replaced goal is not "known" any more and can be queued again lat
 controller can still veto a goal it cannot reach: an ``Event`` named ``goal_rejected`` with
 ``data["goal"]`` drops that goal from the queue (reason ``rejected``).
 
-State is published on ``topics.goal_queue()`` on every change (``reason`` says which; it starts
+A scene whose ``t`` differs from the previous scene's starts a new trial and resets the queue (a
+task republishes a trial's scene with the trial's start time). State is published on
+``topics.goal_queue()`` on every change (``reason`` says which; it starts
 with ``tentative:`` while the current goal awaits confirmation) and once a second; the queryable
 ``goal/queue/reset`` empties it for a new trial and replies with the new state.
 """
@@ -356,9 +358,19 @@ class GoalQueue(Component):
         publish()
 
         async def scenes() -> None:
+            # A scene with a new ``t`` is a new trial (a task republishes its trial's scene with the
+            # trial's start time): the queue starts afresh.
+            last_t: float | None = None
             async for sc in ctx.subscribe(topics.scene()):
                 assert isinstance(sc, Scene)
-                if core.set_scene(sc.goals):
+                new_trial = last_t is not None and sc.t != last_t
+                last_t = sc.t
+                if new_trial:
+                    core.reset()
+                    core.set_scene(sc.goals)
+                    core.reason = "new trial"
+                    publish()
+                elif core.set_scene(sc.goals):
                     publish()
 
         async def fixations() -> None:

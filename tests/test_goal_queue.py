@@ -218,3 +218,17 @@ async def test_component_on_bus_queue_reach_reset() -> None:
             assert replies and replies[0]["current"] is None and replies[0]["reached"] == []
             st = await _next_state(states, lambda s: s.reason == "reset")
             assert st.current is None and st.queued == []
+
+
+async def test_component_resets_on_a_new_trial_scene() -> None:
+    async with loopback_bus() as bus:
+        states = bus.subscribe(topics.goal_queue())
+        async with running(GoalQueue(GoalQueueConfig(republish_s=5.0, policy="fifo")), bus, "goal-queue"):
+            await _next_state(states, lambda s: s.reason == "start")
+            bus.publish(topics.scene(), Scene(t=10.0, goals=GOALS))
+            bus.publish(topics.end_effector("cam"), EndEffectorPose(t=11.0, source="cam", x_mm=0.0, y_mm=200.0))
+            st = await _next_state(states, lambda s: s.reached == ["b"])
+            bus.publish(topics.scene(), Scene(t=10.0, goals=GOALS))  # the same trial, republished
+            bus.publish(topics.scene(), Scene(t=20.0, goals=GOALS))  # a new trial
+            st = await _next_state(states, lambda s: s.reason == "new trial")
+            assert st.reached == [] and st.current is None
