@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import threading
 import time
 
@@ -25,6 +26,8 @@ from gazeserve.component import Component, ComponentConfig, Context
 from gazeserve.messages import EndEffectorPose
 
 __all__ = ["MarkerTracker", "MarkerTrackerConfig"]
+
+log = logging.getLogger("gazeserve.marker_tracker")
 
 
 class MarkerTrackerConfig(ComponentConfig):
@@ -58,6 +61,8 @@ class MarkerTracker(Component):
         self.status = "starting"
         self.detail = ""
         self.ended = False
+        self.frame_errors = 0
+        self._last_error_log = -1e9
 
     def _source(self) -> int | str:
         d = self.cfg.device
@@ -99,7 +104,15 @@ class MarkerTracker(Component):
                     t = time.monotonic()
                     if not ok or frame is None:
                         break
-                    hand(self.vision.process(frame, t))
+                    try:
+                        obs = self.vision.process(frame, t)
+                    except Exception as e:  # a bad frame must not end the capture thread
+                        self.frame_errors += 1
+                        if t - self._last_error_log >= 1.0:
+                            self._last_error_log = t
+                            log.warning("%s: frame %d not processed: %s", cfg.device, self.vision.frames, e)
+                        continue
+                    hand(obs)
                     if period:
                         next_t += period
                         stop.wait(max(0.0, next_t - time.monotonic()))
@@ -161,6 +174,7 @@ class MarkerTracker(Component):
                         self.detail if self.vision.calibrated else "tags not seen: not calibrated",
                         frames=float(frames),
                         tracked_fraction=tracked / frames,
+                        frame_errors=float(self.frame_errors),
                         calibrated=float(self.vision.calibrated),
                     )
         finally:

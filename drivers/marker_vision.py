@@ -282,6 +282,8 @@ class MarkerVision:
     def process(self, image: np.ndarray, t: float) -> MarkerObservation:
         """Track the marker in one BGR frame taken at host time ``t`` (s)."""
         cfg = self.cfg
+        if image.ndim != 3 or image.shape[2] != 3:
+            raise ValueError(f"need a 3-channel BGR frame to see the colour marker, got shape {image.shape}")
         self.frames += 1
         tags_seen = 0
         if not self.calibrated or (cfg.recalibrate_every and self.frames % cfg.recalibrate_every == 0):

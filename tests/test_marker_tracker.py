@@ -84,6 +84,11 @@ def test_no_tags_means_not_calibrated_and_not_tracked() -> None:
     assert not obs.calibrated and not obs.tracked and math.isnan(obs.x_mm)
 
 
+def test_grey_frame_is_a_clear_error() -> None:
+    with pytest.raises(ValueError, match="3-channel BGR"):
+        MarkerVision().process(np.zeros((48, 64), np.uint8), 0.0)
+
+
 def test_fit_parallax_recovers_model() -> None:
     truth = ParallaxModel(0.07, (15.0, 160.0))
     rng = np.random.default_rng(0)

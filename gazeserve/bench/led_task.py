@@ -48,116 +48,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # --- the pieces around the cores ----------------------------------------------------------------------
-class _Fallback:
-    """Tells which parts of the loop came from the bench itself rather than the project."""
-
-    detector = ""
-    labeler = ""
+#: The project's parts this bench runs (reported with the figures).
+DETECTOR = "pipelines.fixations.ivt.IVTDetector"
+LABELER = "pipelines.labeling.label_fixation"
 
 
 def _make_detector() -> Any:
-    """The project's streaming I-VT detector core on gaze in degrees (plane mm / mm-per-degree)."""
-    try:
-        from gazeserve.pipelines.fixations.ivt import IVTDetector, IVTParams
-    except ImportError as e:  # the fixation package is another engineer's; say so in the output
-        _Fallback.detector = f"bench fallback I-DT (pipelines.fixations.ivt unavailable: {e})"
-        return _MiniIDT()
-    _Fallback.detector = "pipelines.fixations.ivt.IVTDetector"
+    """The project's streaming I-VT detector core, fed gaze in degrees (plane mm / mm-per-degree)."""
+    from gazeserve.pipelines.fixations.ivt import IVTDetector, IVTParams
+
     return IVTDetector(IVTParams(update_every_ms=50.0), space="visual_deg")
-
-
-@dataclass
-class _MiniEvent:
-    kind: str
-    id: int
-    start_t: float
-    end_t: float
-    x: float
-    y: float
-    dispersion: float
-    n_samples: int
-    confidence: float
-    plane_x: float | None
-    plane_y: float | None
-    goal_eligible: bool
-
-
-class _MiniIDT:
-    """Minimal streaming dispersion detector (1° window, 100 ms), used only if the project's is missing."""
-
-    def __init__(self, max_disp: float = 1.0, min_s: float = 0.1) -> None:
-        self.max_disp, self.min_s = max_disp, min_s
-        self.win: list[tuple[float, float, float, float, float]] = []
-        self.open_id: int | None = None
-        self.next_id = 1
-
-    def _event(self, kind: str) -> _MiniEvent:
-        xs, ys = [w[1] for w in self.win], [w[2] for w in self.win]
-        disp = (max(xs) - min(xs)) + (max(ys) - min(ys))
-        assert self.open_id is not None
-        return _MiniEvent(
-            kind,
-            self.open_id,
-            self.win[0][0],
-            self.win[-1][0],
-            statistics.fmean(xs),
-            statistics.fmean(ys),
-            disp,
-            len(self.win),
-            1.0,
-            statistics.fmean(w[3] for w in self.win),
-            statistics.fmean(w[4] for w in self.win),
-            True,
-        )
-
-    def update(self, t, x, y, confidence=1.0, plane_x=None, plane_y=None) -> list[_MiniEvent]:
-        out: list[_MiniEvent] = []
-        if x is None or confidence < 0.6 or plane_x is None:
-            if self.open_id is not None:
-                out.append(self._event("close"))
-            self.win, self.open_id = [], None
-            return out
-        cand = [*self.win, (t, x, y, plane_x, plane_y)]
-        xs, ys = [w[1] for w in cand], [w[2] for w in cand]
-        if (max(xs) - min(xs)) + (max(ys) - min(ys)) > self.max_disp:
-            if self.open_id is not None:
-                out.append(self._event("close"))
-            self.win, self.open_id = [(t, x, y, plane_x, plane_y)], None
-            return out
-        self.win = cand
-        if self.open_id is None and t - self.win[0][0] >= self.min_s:
-            self.open_id = self.next_id
-            self.next_id += 1
-            out.append(self._event("open"))
-        return out
-
-
-def _make_labeler() -> Any:
-    """The project's labeling function (``pipelines.labeling.label_fixation``), or a minimal one."""
-    try:
-        from gazeserve.pipelines.labeling import label_fixation
-    except ImportError as e:
-        _Fallback.labeler = f"bench fallback: nearest active goal (pipelines.labeling unavailable: {e})"
-        return lambda fx, scene, keypoints: _label(fx, scene.goals)
-    _Fallback.labeler = "pipelines.labeling.label_fixation"
-    return lambda fx, scene, keypoints: label_fixation(fx, scene, keypoints)
-
-
-def _label(fx: Any, goals: list[Any]) -> Any:
-    """Fallback labeling: the nearest *active* goal whose radius holds the fixation's plane position."""
-    from gazeserve.messages import LabeledFixation
-
-    best, best_d = None, math.inf
-    if fx.plane_x_mm is not None and fx.plane_y_mm is not None:
-        for g in goals:
-            d = math.hypot(g.x_mm - fx.plane_x_mm, g.y_mm - fx.plane_y_mm)
-            if g.active and d <= g.radius_mm and d < best_d:
-                best, best_d = g, d
-    if best is None:
-        return LabeledFixation(t=fx.t, fixation=fx)
-    return LabeledFixation(
-        t=fx.t, fixation=fx, label=best.id, group=f"goal:{best.id}", goal=best.id, distance_mm=best_d
-    )
 
 
 @dataclass
@@ -206,8 +106,9 @@ def run_trial(seed: int, assist: bool, dt: float = 0.01, max_trial_s: float = 60
     world = SimWorld(WorldConfig(task="led", max_trial_s=max_trial_s))
     obs = world.reset(seed)
     mm_per_deg = world.operator.config.gaze.mm_per_deg
+    from gazeserve.pipelines.labeling import label_fixation
+
     detector = _make_detector()
-    label = _make_labeler()
     queue = GoalQueueCore()
     queue.set_scene(obs.scene.goals)
     ctrl = MotionControllerCore(MotionControllerConfig(robot=world.config.robot), obs.scene.goals)
@@ -254,7 +155,7 @@ def run_trial(seed: int, assist: bool, dt: float = 0.01, max_trial_s: float = 60
                     plane_y_mm=ev.plane_y,
                     goal_eligible=ev.goal_eligible,
                 )
-                lf = label(fx, obs.scene, obs.robot.keypoints)
+                lf = label_fixation(fx, obs.scene, obs.robot.keypoints)
                 before = set(queue.queued) | {queue.current}
                 if queue.on_fixation(lf) and lf.goal not in before:
                     res.queued.append(_Queued(lf.goal, s.t, world.operator.current_goal))
@@ -383,8 +284,8 @@ def run_bench(trials: int = 20, seed: int = 0, dt: float = 0.01, max_trial_s: fl
         "goals_entering_queue": len(queued),
         "false_entries": false_entries,
         "false_entry_rate": false_entries / len(queued) if queued else math.nan,
-        "fixation_detector": _Fallback.detector,
-        "labeler": _Fallback.labeler,
+        "fixation_detector": DETECTOR,
+        "labeler": LABELER,
         "wall_time_s": wall,
     }
 
