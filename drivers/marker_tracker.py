@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import threading
 import time
 
@@ -44,6 +45,9 @@ class MarkerTrackerConfig(ComponentConfig):
     width: int | None = Field(default=None, gt=0)
     height: int | None = Field(default=None, gt=0)
     vision: MarkerVisionConfig = Field(default_factory=MarkerVisionConfig)
+    #: Refine the parallax model from this robot's own positions (forward kinematics while it is
+    #: attached and still); None: the camera-pose calibration alone.
+    calibrate_from_robot: str | None = None
     reopen_initial_s: float = Field(default=0.5, gt=0)
     reopen_max_s: float = Field(default=5.0, gt=0)
 
@@ -144,6 +148,27 @@ class MarkerTracker(Component):
         thread.start()
         frames = tracked = 0
         last_health = 0.0
+        latest: list[MarkerObservation] = []
+        refs = None
+        if cfg.calibrate_from_robot is not None:
+            refs = ctx.subscribe(topics.robot_state(cfg.calibrate_from_robot), maxsize=32)
+
+        def take_references() -> None:
+            # A still, attached arm's forward kinematics is ground truth for the marker below it.
+            assert refs is not None
+            for st in refs.drain_nowait():
+                obs = latest[0] if latest else None
+                if obs is None or obs.plane_hit_mm is None or st.moving or not st.attached or st.fault:
+                    continue
+                if abs(obs.t - st.t) > 0.05:
+                    continue
+                r = self.vision.references
+                if r and math.dist(r[-1][1], (st.ee_x_mm, st.ee_y_mm)) < 5.0:
+                    continue  # one pair per place
+                self.vision.add_reference(obs.plane_hit_mm, (st.ee_x_mm, st.ee_y_mm))
+                if self.vision.refit_parallax():
+                    ctx.event("parallax_calibrated", f"{len(r)} robot positions", k=self.vision.parallax.k)
+
         try:
             while True:
                 try:
@@ -161,6 +186,10 @@ class MarkerTracker(Component):
                     continue
                 frames += 1
                 tracked += obs.tracked
+                if obs.tracked:
+                    latest[:] = [obs]
+                if refs is not None:
+                    take_references()
                 if obs.x_mm == obs.x_mm:  # not NaN: a good position was seen at least once
                     ctx.publish(
                         topic,

@@ -15,7 +15,7 @@ Thesis Algorithm 2, with a proper homography instead of an affine map:
    focal length (``focal_px``, or ``hfov_deg`` from the data sheet) by decomposing the homography
    into the camera pose. :func:`fit_parallax` fits the same model by least squares from pairs of
    tracked and known positions (e.g. a robot moved to known angles), for cameras whose focal
-   length is unknown.
+   length is unknown; the tracker collects such pairs itself while the arm is held still.
 4. A lost marker keeps the last good position, flagged ``tracked=False``.
 
 Units: pixels for the image, millimetres on the robot plane (x right, y away from the robot).
@@ -236,6 +236,8 @@ class MarkerObservation:
     calibrated: bool
     px: tuple[float, float] | None = None
     area_px: int = 0
+    #: Where the marker's ray meets the plane before the parallax correction, mm.
+    plane_hit_mm: tuple[float, float] | None = None
 
 
 class MarkerVision:
@@ -249,6 +251,8 @@ class MarkerVision:
         self.last: tuple[float, float] | None = None
         self.frames = 0
         self.lost_frames = 0
+        self.references: list[tuple[tuple[float, float], tuple[float, float]]] = []
+        self.parallax_from_references = False
 
     @property
     def calibrated(self) -> bool:
@@ -266,6 +270,8 @@ class MarkerVision:
         if h is None or not np.all(np.isfinite(h)):
             return False
         self.h_px_to_mm = h
+        if self.parallax_from_references and self.parallax is not None:
+            return True  # a fit to known positions beats the camera-pose estimate: keep it
         if cfg.camera_height_mm is not None and cfg.camera_nadir_mm is not None:
             cam = (cfg.camera_nadir_mm[0], cfg.camera_nadir_mm[1], cfg.camera_height_mm)
         else:
@@ -302,4 +308,29 @@ class MarkerVision:
         px, py = apply_homography(self.h_px_to_mm, blob.x_px, blob.y_px)
         x, y = self.parallax.correct(px, py)
         self.last = (x, y)
-        return MarkerObservation(t, x, y, True, tags_seen, True, (blob.x_px, blob.y_px), blob.area_px)
+        return MarkerObservation(t, x, y, True, tags_seen, True, (blob.x_px, blob.y_px), blob.area_px, (px, py))
+
+    def add_reference(self, plane_hit_mm: tuple[float, float], true_mm: tuple[float, float]) -> None:
+        """A pair for :meth:`refit_parallax`: the plane hit seen while the marker was at ``true_mm``
+        (e.g. the robot held at known servo angles, its position from forward kinematics)."""
+        if all(math.isfinite(v) for v in (*plane_hit_mm, *true_mm)):
+            self.references.append((plane_hit_mm, true_mm))
+
+    def refit_parallax(self, min_pairs: int = 6, min_spread_mm: float = 60.0) -> bool:
+        """Refit the parallax model from the reference pairs (least squares); True when refitted.
+
+        Needs ``min_pairs`` pairs spread over at least ``min_spread_mm`` (a cluster in one spot
+        cannot tell the nadir from the scale).
+        """
+        if len(self.references) < min_pairs:
+            return False
+        hits = np.array([r[0] for r in self.references])
+        truth = np.array([r[1] for r in self.references])
+        if float(np.ptp(truth, axis=0).max()) < min_spread_mm:
+            return False
+        model = fit_parallax(hits, truth)
+        if not (0.0 <= model.k < 0.5):  # a marker above half the camera height is no sane fit
+            return False
+        self.parallax = model
+        self.parallax_from_references = True
+        return True

@@ -84,6 +84,27 @@ def test_no_tags_means_not_calibrated_and_not_tracked() -> None:
     assert not obs.calibrated and not obs.tracked and math.isnan(obs.x_mm)
 
 
+def test_robot_reference_pairs_fix_a_wrong_focal_length(cam: SyntheticCamera) -> None:
+    v = MarkerVision(MarkerVisionConfig(hfov_deg=90.0))  # a wrong data-sheet guess: too-short focal
+    pts = [(-150.0, 80.0), (150.0, 80.0), (0.0, 180.0), (-150.0, 300.0), (150.0, 300.0), (60.0, 120.0)]
+
+    def worst() -> float:
+        errs = []
+        for x, y in GRID:
+            o = v.process(cam.frame(x, y), 0.0)
+            errs.append(math.hypot(o.x_mm - x, o.y_mm - y))
+        return max(errs)
+
+    before = worst()
+    assert not v.refit_parallax()  # no pairs yet
+    for x, y in pts:
+        o = v.process(cam.frame(x, y), 0.0)
+        v.add_reference(o.plane_hit_mm, (x, y))
+    assert v.refit_parallax()
+    after = worst()
+    assert before > 3.0 and after < 1.5, (before, after)
+
+
 def test_grey_frame_is_a_clear_error() -> None:
     with pytest.raises(ValueError, match="3-channel BGR"):
         MarkerVision().process(np.zeros((48, 64), np.uint8), 0.0)
