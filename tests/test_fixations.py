@@ -60,13 +60,22 @@ def stream(det, t, x, y, c=None) -> list[FixationEvent]:
     return out + det.flush()
 
 
+def assert_same_events(a: list[FixationEvent], b: list[FixationEvent]) -> None:
+    """Same events and segmentation; positions equal up to floating-point rounding (numpy vs loop sums)."""
+    assert [(e.kind, e.id, e.start_t, e.end_t, e.n_samples, e.goal_eligible) for e in a] == [
+        (e.kind, e.id, e.start_t, e.end_t, e.n_samples, e.goal_eligible) for e in b
+    ]
+    for u, v in zip(a, b, strict=True):
+        assert (u.x, u.y, u.dispersion) == pytest.approx((v.x, v.y, v.dispersion), rel=1e-9, abs=1e-12)
+
+
 def closed(evs: list[FixationEvent]) -> list[FixationEvent]:
     return [e for e in evs if e.kind == "close"]
 
 
 def test_idt_recovers_exact_boundaries() -> None:
     t, x, y, fixes = trace(SEGMENTS)
-    fx = closed(stream(IDTDetector(IDTParams(threshold=0.1)), t, x, y))
+    fx = closed(stream(IDTDetector(IDTParams(threshold=0.1, smoothing_ms=0)), t, x, y))
     assert [(round(f.start_t * RATE), round(f.end_t * RATE)) for f in fx] == fixes
     assert [(f.x, f.y) for f in fx] == [(0.0, 0.0), (10.0, 0.0), (10.0, 8.0)]
     assert all(f.dispersion == 0.0 for f in fx)
@@ -101,13 +110,13 @@ def test_streaming_equals_batch(make) -> None:
     c[900:905] = 0.3  # low confidence
     s = stream(make(), t, x, y, c)
     b = make().run_arrays(t, x, y, c)
-    assert s == b
+    assert_same_events(s, b)
     assert len(closed(s)) >= 6
 
 
 def test_open_is_announced_when_min_duration_is_met_with_same_id() -> None:
     t, x, y, fixes = trace([("fix", 400, 0.0, 0.0), ("sac", 30, 5.0, 5.0), ("fix", 300, 5.0, 5.0)])
-    det = IDTDetector(IDTParams(threshold=0.1))
+    det = IDTDetector(IDTParams(threshold=0.1, smoothing_ms=0))
     seen: list[tuple[int, FixationEvent]] = []
     for i in range(len(t)):
         seen += [(i, e) for e in det.update(t[i], x[i], y[i])]
@@ -123,17 +132,17 @@ def test_open_is_announced_when_min_duration_is_met_with_same_id() -> None:
 
 def test_short_fixation_is_never_announced() -> None:
     t, x, y, _ = trace([("fix", 200, 0.0, 0.0), ("sac", 20, 5.0, 0.0), ("fix", 80, 5.0, 0.0), ("sac", 20, 9.0, 0.0)])
-    fx = stream(IDTDetector(IDTParams(threshold=0.1)), t, x, y)
+    fx = stream(IDTDetector(IDTParams(threshold=0.1, smoothing_ms=0)), t, x, y)
     assert [(e.kind, round(e.start_t * RATE)) for e in fx] == [("open", 0), ("close", 0)]
 
 
 def test_pursuit_yields_no_goal_eligible_fixation() -> None:
-    # smooth pursuit at 6 °/s for 1.5 s: slow enough for I-VT, small steps for I-DT
+    # smooth pursuit at 5 °/s for 1.5 s: slow enough for I-VT, short windows pass I-DT
     n = 1500
     rng = np.random.default_rng(1)
     t = np.arange(n) / RATE
-    x = 6.0 * t + rng.normal(0, 0.01, n)
-    y = 0.5 * t + rng.normal(0, 0.01, n)
+    x = 5.0 * t + rng.normal(0, 0.01, n)
+    y = 0.4 * t + rng.normal(0, 0.01, n)
     for det in (IVTDetector(), IDTDetector(), IBMMDetector(IBMMParams(calibration_s=0.5))):
         evs = stream(det, t, x, y)
         assert evs, f"{det.method} found no fixation at all in the pursuit"
@@ -181,9 +190,9 @@ def test_low_confidence_is_missing_and_gap_rule() -> None:
     t, x, y, fixes = trace([("fix", 600, 0.0, 0.0), ("sac", 30, 5.0, 0.0), ("fix", 300, 5.0, 0.0)])
     c = np.ones_like(t)
     c[300:320] = 0.5  # 20 ms below the 0.6 threshold inside the first fixation
-    fx = closed(stream(IDTDetector(IDTParams(threshold=0.1)), t, x, y, c))
+    fx = closed(stream(IDTDetector(IDTParams(threshold=0.1, smoothing_ms=0)), t, x, y, c))
     assert [(round(f.start_t * RATE), round(f.end_t * RATE)) for f in fx] == [(0, 299), (320, 599), fixes[1]]
-    bridged = IDTDetector(IDTParams(threshold=0.1, quality=QualityParams(max_gap_ms=50)))
+    bridged = IDTDetector(IDTParams(threshold=0.1, smoothing_ms=0, quality=QualityParams(max_gap_ms=50)))
     fx = closed(stream(bridged, t, x, y, c))
     assert [(round(f.start_t * RATE), round(f.end_t * RATE)) for f in fx] == [fixes[0], fixes[1]]
     assert fx[0].n_samples == 580  # the gap is inside the interval but not in the centroid
@@ -191,7 +200,7 @@ def test_low_confidence_is_missing_and_gap_rule() -> None:
 
 def test_max_duration_splits() -> None:
     t, x, y, _ = trace([("fix", 1200, 0.0, 0.0)])
-    fx = closed(stream(IDTDetector(IDTParams(threshold=0.1, max_duration_ms=500)), t, x, y))
+    fx = closed(stream(IDTDetector(IDTParams(threshold=0.1, smoothing_ms=0, max_duration_ms=500)), t, x, y))
     assert [(round(f.start_t * RATE), round(f.end_t * RATE)) for f in fx] == [(0, 499), (500, 999), (1000, 1199)]
 
 

@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from gazeserve.pipelines.fixations.base import DetectorParams, FixationEvent, RunningFixation, StreamingDetector
+from gazeserve.pipelines.fixations.velocity import StreamingSmoother, batch_smooth, window_samples
 from pydantic import Field
 
 __all__ = ["IDTDetector", "IDTParams"]
@@ -26,7 +28,12 @@ __all__ = ["IDTDetector", "IDTParams"]
 class IDTParams(DetectorParams):
     """I-DT settings: ``threshold`` in space units (salvucci) or degrees (angular)."""
 
-    threshold: float = Field(default=0.75, gt=0, description="largest dispersion of a fixation")
+    threshold: float = Field(default=0.6, gt=0, description="largest dispersion of a fixation")
+    smoothing_ms: float = Field(
+        default=15.0,
+        ge=0,
+        description="Savitzky–Golay smoothing of positions first (0: none; adds half a window of lag)",
+    )
 
 
 class IDTDetector(StreamingDetector):
@@ -40,13 +47,71 @@ class IDTDetector(StreamingDetector):
         self._thr = self.params.threshold
         self._cur: RunningFixation | None = None
         self._in_gap = False
+        self._smooth: StreamingSmoother | None = None
+        self._ring: list[tuple[float, bool, float, float | None, float | None]] = []
+
+    def _smoothing_window(self) -> int:
+        if self.params.smoothing_ms <= 0.0:
+            return 0
+        return window_samples(self.params.smoothing_ms, 1.0 / (self.dt or 0.001))
+
+    def _start(self) -> None:
+        super()._start()
+        n = self._smoothing_window()
+        if n:
+            self._smooth = StreamingSmoother(n, self.dt or 0.001)
+            self._ring = [(0.0, False, 0.0, None, None)] * n
 
     def _ingest(
         self, t: float, x: float, y: float, valid: bool, conf: float, px: float | None, py: float | None
     ) -> list[FixationEvent]:
-        out: list[FixationEvent] = []
         i = self._i
         self._i += 1
+        sm = self._smooth
+        if sm is None:
+            return self._segment(i, t, x, y, valid, conf, px, py)
+        self._ring[i % sm.n] = (t, valid, conf, px, py)
+        r = sm.push(t, x, y, valid)
+        if r is None:
+            return []
+        j, xs, ys = r
+        s = self._ring[j % sm.n]
+        return self._segment(j, s[0], xs, ys, s[1], s[2], s[3], s[4])
+
+    def _run_batch(
+        self,
+        t: np.ndarray,
+        x: np.ndarray,
+        y: np.ndarray,
+        valid: np.ndarray,
+        conf: np.ndarray,
+        px: np.ndarray | None,
+        py: np.ndarray | None,
+    ) -> list[FixationEvent]:
+        """Batch: positions smoothed at once (same numbers as streaming), then the same segmentation."""
+        n = self._smoothing_window()
+        if n:
+            x, y = batch_smooth(t, x, y, valid, n, self.dt or 0.001)
+        m = t.shape[0]
+        tl, xl, yl, okl, cl = t.tolist(), x.tolist(), y.tolist(), valid.tolist(), conf.tolist()
+        pxl = px.tolist() if px is not None else [None] * m
+        pyl = py.tolist() if py is not None else [None] * m
+        out: list[FixationEvent] = []
+        seg = self._segment
+        for i in range(m):
+            ev = seg(i, tl[i], xl[i], yl[i], okl[i], cl[i], pxl[i], pyl[i])
+            if ev:
+                out += ev
+        self._i = m
+        self._end(self._cur, out)
+        self._cur = None
+        return out
+
+    def _segment(
+        self, i: int, t: float, x: float, y: float, valid: bool, conf: float, px: float | None, py: float | None
+    ) -> list[FixationEvent]:
+        """One (smoothed) sample through the dispersion window."""
+        out: list[FixationEvent] = []
         cur = self._cur
         if not valid:
             if cur is not None:
@@ -89,6 +154,11 @@ class IDTDetector(StreamingDetector):
 
     def _finish(self) -> list[FixationEvent]:
         out: list[FixationEvent] = []
+        sm = self._smooth
+        if sm is not None:
+            for j, xs, ys in sm.tail():
+                s = self._ring[j % sm.n]
+                out += self._segment(j, s[0], xs, ys, s[1], s[2], s[3], s[4])
         self._end(self._cur, out)
         self._cur = None
         return out

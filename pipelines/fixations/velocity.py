@@ -18,7 +18,16 @@ import math
 
 import numpy as np
 
-__all__ = ["GAP_FACTOR", "StreamingVelocity", "batch_velocity", "savgol_derivative_coeffs", "window_samples"]
+__all__ = [
+    "GAP_FACTOR",
+    "StreamingSmoother",
+    "StreamingVelocity",
+    "batch_smooth",
+    "batch_velocity",
+    "savgol_derivative_coeffs",
+    "savgol_smoothing_coeffs",
+    "window_samples",
+]
 
 #: A sample interval longer than this many nominal intervals is a gap.
 GAP_FACTOR = 2.5
@@ -208,3 +217,89 @@ def batch_velocity(
         if hi > lo:
             v[i] = _run_velocity(tl, xl, yl, lo, hi)
     return v
+
+
+def savgol_smoothing_coeffs(n: int, polyorder: int = 2) -> np.ndarray:
+    """Savitzky–Golay smoothing coefficients (value at the centre), oldest first."""
+    if n < 3 or n % 2 == 0:
+        raise ValueError(f"window must be odd and >= 3 samples, got {n}")
+    h = (n - 1) // 2
+    k = np.arange(-h, h + 1, dtype=np.float64)
+    return np.linalg.pinv(np.vander(k, min(polyorder, n - 1) + 1, increasing=True))[0].astype(np.float64)
+
+
+class StreamingSmoother:
+    """Savitzky–Golay smoothed positions of the centre sample, fixed lag of ``(n-1)/2`` samples.
+
+    A window holding a missing sample or a gap leaves the centre sample as it is (no smoothing across
+    a dropout). ``push`` returns ``(index, x, y)`` or None; ``tail`` the rest at the end of the stream.
+    """
+
+    def __init__(self, n: int, dt_nominal_s: float, polyorder: int = 2) -> None:
+        self.n = n
+        self.h = (n - 1) // 2
+        self.coeffs = savgol_smoothing_coeffs(n, polyorder).tolist()
+        self.max_dt = GAP_FACTOR * dt_nominal_s
+        self._x = [0.0] * n
+        self._y = [0.0] * n
+        self._bad = [True] * n  # missing, or a gap before it
+        self._pos = 0
+        self._count = 0
+        self._last_t = -math.inf
+        self._gap_at = -1  # index of the latest sample that follows a time gap
+
+    def push(self, t: float, x: float, y: float, ok: bool) -> tuple[int, float, float] | None:
+        n = self.n
+        p = self._pos
+        self._x[p] = x
+        self._y[p] = y
+        self._bad[p] = not ok
+        gap = t - self._last_t > self.max_dt
+        self._last_t = t
+        self._pos = p + 1 if p + 1 < n else 0
+        self._count += 1
+        if gap:
+            self._gap_at = self._count - 1
+        idx = self._count - 1 - self.h
+        if idx < 0:
+            return None
+        if self._count >= n and not any(self._bad) and self._gap_at <= self._count - n:
+            c = self.coeffs
+            xs, ys = self._x, self._y
+            sx = 0.0
+            sy = 0.0
+            j = self._pos
+            for k in range(n):
+                sx += c[k] * xs[j]
+                sy += c[k] * ys[j]
+                j = j + 1 if j + 1 < n else 0
+            return idx, sx, sy
+        return idx, self._x[idx % n], self._y[idx % n]
+
+    def tail(self) -> list[tuple[int, float, float]]:
+        n = self.n
+        return [(i, self._x[i % n], self._y[i % n]) for i in range(max(0, self._count - self.h), self._count)]
+
+
+def batch_smooth(
+    t: np.ndarray, x: np.ndarray, y: np.ndarray, ok: np.ndarray, n: int, dt_nominal_s: float, polyorder: int = 2
+) -> tuple[np.ndarray, np.ndarray]:
+    """The same positions as :class:`StreamingSmoother` for a whole recording."""
+    m = t.shape[0]
+    xs, ys = x.astype(np.float64).copy(), y.astype(np.float64).copy()
+    if m < n:
+        return xs, ys
+    h = (n - 1) // 2
+    c = savgol_smoothing_coeffs(n, polyorder)
+    x0 = np.where(ok, x, 0.0)
+    y0 = np.where(ok, y, 0.0)
+    sx = np.correlate(x0, c, mode="valid")
+    sy = np.correlate(y0, c, mode="valid")
+    gap = np.diff(t, prepend=-np.inf) > GAP_FACTOR * dt_nominal_s
+    bad = np.convolve((~ok).astype(np.int64), np.ones(n, dtype=np.int64), mode="valid") > 0
+    # a gap at the window's first sample is harmless; one inside it is not
+    bad |= np.convolve(gap.astype(np.int64), np.ones(n - 1, dtype=np.int64), mode="valid")[1:] > 0
+    good = ~bad
+    xs[h : m - h] = np.where(good, sx, xs[h : m - h])
+    ys[h : m - h] = np.where(good, sy, ys[h : m - h])
+    return xs, ys
