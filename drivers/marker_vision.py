@@ -310,10 +310,10 @@ class MarkerVision:
         self.last = (x, y)
         return MarkerObservation(t, x, y, True, tags_seen, True, (blob.x_px, blob.y_px), blob.area_px, (px, py))
 
-    def add_reference(self, plane_hit_mm: tuple[float, float], true_mm: tuple[float, float]) -> None:
+    def add_reference(self, plane_hit_mm: tuple[float, float] | None, true_mm: tuple[float, float]) -> None:
         """A pair for :meth:`refit_parallax`: the plane hit seen while the marker was at ``true_mm``
         (e.g. the robot held at known servo angles, its position from forward kinematics)."""
-        if all(math.isfinite(v) for v in (*plane_hit_mm, *true_mm)):
+        if plane_hit_mm is not None and all(math.isfinite(v) for v in (*plane_hit_mm, *true_mm)):
             self.references.append((plane_hit_mm, true_mm))
 
     def refit_parallax(self, min_pairs: int = 6, min_spread_mm: float = 60.0) -> bool:
