@@ -71,3 +71,16 @@ async def test_plane_mode_and_garbage_survives() -> None:
     opened = [e for _, _, e in events if e.kind == "open"]
     assert len(opened) == 2
     assert all(space == "plane_mm" for _, space, _ in events)
+
+
+def test_plane_mode_in_degrees_reports_mm() -> None:
+    # plane_x_mm = 10 mm per degree of x in samples(): detect in degrees, report mm
+    comp = FixationDetector(FixationDetector.Config(method="ivt", coordinates="plane", plane_mm_per_deg=10.0))
+    events = []
+    for s in samples():
+        events += comp.handle(s)
+    closed = [e for _, _, e in events if e.kind == "close"]
+    assert len(closed) == 1  # the second fixation is still open: nothing closed it
+    msg = comp._to_message(closed[0], "eye", "plane_mm", 0.0, "ivt")
+    assert msg.space == "plane_mm" and abs(msg.x) < 0.5 and msg.y == 5.0
+    assert msg.plane_x_mm == msg.x and msg.dispersion < 2.0

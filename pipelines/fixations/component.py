@@ -10,8 +10,9 @@ Coordinates (``coordinates``):
   (the defaults are for ``visual_deg``: °, °/s). The fixation carries the native centroid and, when
   the samples have them, the centroid of ``plane_x_mm``/``plane_y_mm``.
 - ``plane``: detect in ``plane_x_mm``/``plane_y_mm`` (samples without them are missing); thresholds
-  are in mm and mm/s, and the fixation's ``x``/``y`` and ``plane_*`` are the plane centroid with
-  ``space="plane_mm"``.
+  are in mm and mm/s — or, with ``plane_mm_per_deg`` set (about 8.7 mm/° for a plane 0.5 m from the
+  eye), in degrees, the positions being divided by it so the shipped degree defaults apply. The
+  fixation's ``x``/``y``, ``plane_*`` and ``dispersion`` are then in mm with ``space="plane_mm"``.
 
 One detector per device; a device whose space changes gets a fresh detector. When no gaze arrives
 for ``close_after_s`` the open fixations are closed (a stream that stops must not leave a fixation
@@ -21,6 +22,7 @@ open forever). Counters of rejected samples go out in the component's health.
 from __future__ import annotations
 
 import logging
+from dataclasses import replace
 from typing import Literal
 
 from gazeserve.pipelines.fixations.base import FixationEvent, StreamingDetector
@@ -71,6 +73,9 @@ class FixationDetector(Component):
         ivt: IVTParams = Field(default_factory=IVTParams)
         idt: IDTParams = Field(default_factory=IDTParams)
         ibmm: IBMMParams = Field(default_factory=IBMMParams)
+        plane_mm_per_deg: float | None = Field(
+            default=None, gt=0, description="plane mode: mm per degree, so thresholds stay in degrees"
+        )
         publish_updates: bool = Field(default=False, description="republish open fixations on 'update' events")
         close_after_s: float = Field(default=0.5, gt=0, description="close open fixations after this long without gaze")
         health_every_s: float = Field(default=1.0, gt=0)
@@ -97,6 +102,10 @@ class FixationDetector(Component):
 
     def _to_message(self, ev: FixationEvent, device: str, space: str, now: float, method: str) -> Fixation:
         plane = self.config.coordinates == "plane"
+        k = self.config.plane_mm_per_deg
+        if plane and k is not None:
+            # detected in degrees; the mm centroid rode along as the secondary coordinates
+            ev = replace(ev, x=ev.plane_x, y=ev.plane_y, dispersion=ev.dispersion * k)  # type: ignore[arg-type]
         return Fixation(
             t=now,
             device=device,
@@ -120,8 +129,16 @@ class FixationDetector(Component):
         """Feed one sample; returns (device, space, event) for every event it completed."""
         if self.config.coordinates == "plane":
             space = "plane_mm"
-            det = self._detector(s.device, space)
-            evs = det.update(s.t, s.plane_x_mm, s.plane_y_mm, s.confidence)
+            k = self.config.plane_mm_per_deg
+            if k is None:
+                det = self._detector(s.device, space)
+                evs = det.update(s.t, s.plane_x_mm, s.plane_y_mm, s.confidence)
+            else:
+                det = self._detector(s.device, "visual_deg")
+                px, py = s.plane_x_mm, s.plane_y_mm
+                x = None if px is None else px / k
+                y = None if py is None else py / k
+                evs = det.update(s.t, x, y, s.confidence, px, py)
         else:
             space = s.space
             det = self._detector(s.device, space)
