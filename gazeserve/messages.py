@@ -304,10 +304,16 @@ class GoalProbabilities(Message):
 
 
 class GoalQueueState(Message):
-    """The goal queue: the goal being worked on, those waiting in order, those reached."""
+    """The goal queue: the goal being worked on, those waiting in order, those reached.
+
+    ``confirmed`` is False while the current goal is tentative: gaze put it there but has not yet
+    confirmed it, and a newer glance elsewhere may still replace it. ``reason`` says, for people,
+    what last changed the queue.
+    """
 
     KIND: ClassVar[str] = "goal_queue_state"
     current: str | None = None
+    confirmed: bool = True
     queued: list[str] = Field(default_factory=list)
     reached: list[str] = Field(default_factory=list)
     reason: str = ""

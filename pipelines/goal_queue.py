@@ -30,8 +30,8 @@ controller can still veto a goal it cannot reach: an ``Event`` named ``goal_reje
 
 A scene whose ``t`` differs from the previous scene's starts a new trial and resets the queue (a
 task republishes a trial's scene with the trial's start time). State is published on
-``topics.goal_queue()`` on every change (``reason`` says which; it starts
-with ``tentative:`` while the current goal awaits confirmation) and once a second; the queryable
+``topics.goal_queue()`` on every change (``reason`` says which; ``confirmed`` is False while the
+current goal awaits confirmation) and once a second; the queryable
 ``goal/queue/reset`` empties it for a new trial and replies with the new state.
 """
 
@@ -310,13 +310,15 @@ class GoalQueueCore:
         return goal_id == self.current or goal_id in self.queued or goal_id in self.reached or goal_id in self.rejected
 
     def state(self, t: float) -> GoalQueueState:
-        """The published state. While the current goal is tentative, ``reason`` starts with
-        ``tentative:`` (the motion controller waits for confirmation before acting on it)."""
-        reason = self.reason
-        if self.current is not None and not self.committed():
-            reason = f"tentative:{reason}"
+        """The published state; ``confirmed`` is False while the current goal is tentative (the
+        motion controller waits for the hand before acting on it)."""
         return GoalQueueState(
-            t=t, current=self.current, queued=list(self.queued), reached=list(self.reached), reason=reason
+            t=t,
+            current=self.current,
+            confirmed=self.current is None or self.committed(),
+            queued=list(self.queued),
+            reached=list(self.reached),
+            reason=self.reason,
         )
 
 

@@ -81,7 +81,7 @@ class MotionControllerConfig(ComponentConfig):
     hold_s: float = Field(default=0.02, ge=0)
     reattach_after_s: float = Field(default=0.2, ge=0)
     command_ttl_s: float = Field(default=0.1, gt=0)
-    #: Act on a current goal the queue still calls tentative (``tentative:`` reason) — at the risk
+    #: Act on a current goal the queue still calls tentative (``confirmed=False``) — at the risk
     #: of pulling toward a planning glance; off: wait until gaze confirmed it.
     act_on_tentative: bool = True
     #: Act on a tentative goal only once the operator has started moving the arm toward it
@@ -168,8 +168,8 @@ class MotionControllerCore:
 
     def on_queue(self, state: GoalQueueState) -> None:
         self.current = state.current
-        # The goal queue marks a current goal that gaze has not confirmed yet (``tentative:``).
-        self.tentative = state.current is not None and state.reason.startswith("tentative")
+        # The goal queue marks a current goal that gaze has not confirmed yet.
+        self.tentative = state.current is not None and not state.confirmed
 
     def on_probabilities(self, gp: GoalProbabilities) -> None:
         self.confidence = dict(zip(gp.goals, gp.probabilities, strict=True))

@@ -159,7 +159,7 @@ def test_latest_policy_repeated_fixations_confirm() -> None:
     core = _core(policy="latest")  # defaults: 3 fixations or one of 800 ms
     core.on_fixation(_lf("a", 1.0, fid=1))
     core.on_fixation(_lf("a", 1.5, fid=2))
-    assert not core.committed() and core.state(1.5).reason.startswith("tentative:")
+    assert not core.committed() and not core.state(1.5).confirmed
     core.on_fixation(_lf("a", 2.0, fid=3))
     assert core.committed() and core.current == "a" and core.state(2.0).reason == "confirmed"
 

@@ -173,7 +173,7 @@ def test_assistance_ramps_with_time_and_confidence() -> None:
 def test_tentative_goal_waits_for_the_hand_to_head_for_it() -> None:
     core = _core()
     w = World(core, start=(0.0, 150.0))  # goal a is at (150, 100): to the right
-    core.on_queue(GoalQueueState(t=0, current="a", reason="tentative:fixation"))
+    core.on_queue(GoalQueueState(t=0, current="a", confirmed=False, reason="fixation"))
     assert w.step(20) == []  # the operator's hand rests: a planning glance is left alone
     for _ in range(10):  # the hand moves away from a (to the left): still nothing
         w.ee = (w.ee[0] - 1.0, w.ee[1])
