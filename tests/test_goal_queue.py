@@ -135,6 +135,7 @@ def test_reject_and_reset_and_scene_change() -> None:
     core.reset()
     assert core.state(3.0).model_dump(exclude={"t"}) == {
         "current": None,
+        "confirmed": True,
         "queued": [],
         "reached": [],
         "reason": "reset",
