@@ -227,8 +227,17 @@ async def test_component_resets_on_a_new_trial_scene() -> None:
         async with running(GoalQueue(GoalQueueConfig(republish_s=5.0, policy="fifo")), bus, "goal-queue"):
             await _next_state(states, lambda s: s.reason == "start")
             bus.publish(topics.scene(), Scene(t=10.0, goals=GOALS))
-            bus.publish(topics.end_effector("cam"), EndEffectorPose(t=11.0, source="cam", x_mm=0.0, y_mm=200.0))
-            st = await _next_state(states, lambda s: s.reached == ["b"])
+
+            async def camera() -> None:  # at camera rate, as a tracker does: the scene may be read later
+                while True:
+                    bus.publish(topics.end_effector("cam"), EndEffectorPose(t=11.0, source="cam", x_mm=0.0, y_mm=200.0))
+                    await asyncio.sleep(0.02)
+
+            cam = asyncio.create_task(camera())
+            try:
+                st = await _next_state(states, lambda s: s.reached == ["b"])
+            finally:
+                cam.cancel()
             bus.publish(topics.scene(), Scene(t=10.0, goals=GOALS))  # the same trial, republished
             bus.publish(topics.scene(), Scene(t=20.0, goals=GOALS))  # a new trial
             st = await _next_state(states, lambda s: s.reason == "new trial")
