@@ -24,7 +24,26 @@ def default_rig_data(assist: bool = True) -> dict[str, Any]:
             {"name": "task", "plugin": "sim-task", "config": {"task": "led"}},
             {"name": "operator", "plugin": "sim-operator", "config": {"device": "sim"}},
             {"name": "arm", "plugin": "sim-scara", "config": {"robot": "sim"}},
+            # The simulated tracker maps gaze onto the plane like a surface tracker; detect there, with
+            # the degree-based defaults scaled at ~10.5 mm per degree (600 mm viewing distance).
+            {
+                "name": "fixations",
+                "plugin": "fixations",
+                "config": {"device": "sim", "coordinates": "plane", "plane_mm_per_deg": 10.47, "publish_updates": True},
+            },
+            {"name": "labeler", "plugin": "labeler"},
             {"name": "nearest-goal", "plugin": "nearest-goal", "config": {"device": "sim"}},
+            {"name": "goal-aggregate", "plugin": "goal-aggregate"},
+            {"name": "goal-ovr-hmm", "plugin": "goal-ovr-hmm"},
+            {"name": "goal-joystick", "plugin": "goal-joystick", "config": {"robot": "sim"}},
+            {"name": "goal-fusion", "plugin": "goal-fusion", "config": {"models": {"ovr-hmm": 1.0, "joystick": 1.0}}},
+            {"name": "goal-queue", "plugin": "goal-queue"},
+            {
+                "name": "controller",
+                "plugin": "motion-controller",
+                "enabled": assist,
+                "config": {"robot": "sim", "pose_source": "sim"},
+            },
         ],
     }
 

@@ -53,7 +53,7 @@ def render(
     for model, gp in sorted(probs.items()):
         lines.append(f"goal probabilities [{model}] (evidence {gp.evidence})")
         best, _ = gp.best()
-        for g, p in sorted(zip(gp.goals, gp.probabilities, strict=True), key=lambda x: -x[1])[:6]:
+        for g, p in sorted(zip(gp.goals, gp.probabilities, strict=True), key=lambda x: -x[1])[:5]:
             mark = "◀" if g == best else " "
             lines.append(f"  {g:>8} {bar(p)} {p:5.2f} {mark}")
         lines.append("")
@@ -93,7 +93,7 @@ class LiveView(Component):
     async def run(self, ctx: Context) -> None:
         gp_sub = ctx.subscribe(topics.goal_probabilities("*"), maxsize=64)
         q_sub = ctx.subscribe(topics.goal_queue(), maxsize=16)
-        r_sub = ctx.subscribe(topics.robot_state("*"), maxsize=16)
+        r_sub = ctx.subscribe(topics.robot_state("*"), maxsize=256)
         ev_sub = ctx.subscribe(topics.event(), maxsize=64)
         streams = {
             "gaze": ctx.subscribe(topics.gaze("*"), maxsize=1024),
