@@ -15,6 +15,21 @@ the threshold; consecutive slow samples form a candidate fixation. Three rules r
 A candidate becomes a fixation (``open`` event, id) once it lasts ``min_duration_ms``. Thresholds are
 in the detection space's units per second: the defaults (°/s) are for ``visual_deg``.
 
+**Adaptive threshold** (:class:`IVTDetector`, on by default): the fixed 30 °/s suits a 1 kHz
+tower-mounted tracker, whose fixational noise is a few °/s; head-worn trackers at 100–200 Hz (Neon,
+Pupil Core) jitter at tens of °/s in scene-camera degrees, and a fixed 30 °/s finds no fixation at
+all. So the velocity noise is estimated the way Engbert & Kliegl (2003) do, from medians: in a
+fixation-dominated stream the median speed is a fixation sample's, and for isotropic noise of
+per-axis σ the speed is Rayleigh-distributed with median ``σ·√(2 ln 2)``, so
+``σ̂ = median(speed) / √(2 ln 2)``, taken over the last ``noise_window_s`` (2 s) of finite velocities
+and refreshed every ``noise_every_s`` (0.25 s). The rule: **the effective threshold is
+max(threshold, noise_factor·σ̂)** (``noise_factor`` λ = 5, Engbert & Kliegl's range is 5–6), and
+``saccade_peak`` and ``pso_threshold`` are scaled by the same factor. ``threshold`` is thus a floor:
+on clean data (EyeLink: σ̂ ≈ 3–6 °/s) nothing changes, on noisy data the thresholds rise with the
+noise. Until the first estimate (``noise_every_s`` into the stream) the floor applies. The work is
+fixed per sample (a ring buffer; a median of the window every refresh, amortised), and batch and
+streaming see the same velocities in the same order, so they agree exactly.
+
 :class:`VelocityDetector` holds the machinery; subclasses decide *slow* (:class:`IVTDetector`: a
 fixed threshold; I-BMM in :mod:`.ibmm`: a learned mixture).
 """
@@ -47,7 +62,13 @@ class VelocityParams(DetectorParams):
 class IVTParams(VelocityParams):
     """I-VT settings; ``threshold`` in space units/s (°/s for visual_deg)."""
 
-    threshold: float = Field(default=30.0, gt=0, description="slow below this velocity")
+    threshold: float = Field(
+        default=30.0, gt=0, description="slow below this velocity (a floor when ``adaptive``, see module docstring)"
+    )
+    adaptive: bool = Field(default=True, description="raise the thresholds to noise_factor × the noise σ̂ when higher")
+    noise_factor: float = Field(default=5.0, gt=0, description="λ: effective threshold ≥ λ·σ̂ (Engbert & Kliegl)")
+    noise_window_s: float = Field(default=2.0, gt=0, description="σ̂ from the median speed of this last stretch")
+    noise_every_s: float = Field(default=0.25, gt=0, description="refresh σ̂ this often (in stream time)")
 
 
 class VelocityDetector(StreamingDetector):
@@ -232,8 +253,12 @@ class VelocityDetector(StreamingDetector):
         self._sac_peak = peak
 
 
+#: median of a Rayleigh distribution of unit scale: median speed = σ·√(2 ln 2) for isotropic noise
+RAYLEIGH_MEDIAN = math.sqrt(2.0 * math.log(2.0))
+
+
 class IVTDetector(VelocityDetector):
-    """I-VT: slow below a fixed velocity threshold."""
+    """I-VT: slow below a velocity threshold, fixed or raised to the measured noise (module docstring)."""
 
     method = "ivt"
     params: IVTParams
@@ -241,6 +266,38 @@ class IVTDetector(VelocityDetector):
     def __init__(self, params: IVTParams | None = None, space: str = "visual_deg") -> None:
         super().__init__(params or IVTParams(), space)
         self._thr = self.params.threshold
+        self._noise: list[float] = []
+        self._n_obs = 0
+        self._every = 0
+        self.noise_sigma: float | None = None  # latest σ̂ (space units/s), None before the first estimate
+        self.scale = 1.0  # effective thresholds / configured ones
+
+    def _start(self) -> None:
+        super()._start()
+        p = self.params
+        if p.adaptive:
+            rate = 1.0 / (self.dt or 0.001)
+            self._noise = [0.0] * max(8, round(p.noise_window_s * rate))
+            self._every = max(1, round(p.noise_every_s * rate))
+
+    def observe_velocity(self, v: float) -> None:
+        if not self._every:
+            return
+        buf = self._noise
+        buf[self._n_obs % len(buf)] = v
+        self._n_obs += 1
+        if self._n_obs % self._every == 0:
+            self._retune()
+
+    def _retune(self) -> None:
+        """New σ̂ from the window's median speed; thresholds = configured × max(1, λ·σ̂ / threshold)."""
+        p = self.params
+        n = min(self._n_obs, len(self._noise))
+        self.noise_sigma = float(np.median(self._noise[:n] if n < len(self._noise) else self._noise)) / RAYLEIGH_MEDIAN
+        self.scale = max(1.0, p.noise_factor * self.noise_sigma / p.threshold)
+        self._thr = p.threshold * self.scale
+        self._sac_thr = p.saccade_peak * self.scale
+        self._pso_thr = p.pso_threshold * self.scale
 
     def is_slow(self, v: float) -> bool:
         return v < self._thr
