@@ -12,19 +12,28 @@ costs one batched forward step whatever its repeat count, never a re-score of th
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 from gazeserve.pipelines.goals import model_file
-from gazeserve.pipelines.goals.base import FixationEvidence, GoalEstimator, OnlineFixationModel
-from gazeserve.pipelines.goals.forward import EMISSION_FLOOR, ForwardBank
-from gazeserve.pipelines.goals.hmm_fit import FittedHMM, fit_hmm
-from gazeserve.pipelines.goals.labels import LabelAlphabet, expand, repeats
+from gazeserve.pipelines.goals.forward import ForwardBank
+from gazeserve.pipelines.goals.hmm_fit import FittedHMM
+from gazeserve.pipelines.goals.hmm_model import (
+    HMMBankOnline,
+    HMMGoalEstimator,
+    HMMGoalModelComponent,
+    HMMGoalModelConfig,
+)
+from gazeserve.pipelines.goals.labels import LabelAlphabet, expand
 from gazeserve.pipelines.goals.records import TrialRecord
-from gazeserve.pipelines.goals.runner import GoalModelComponent, GoalModelConfig
 
-from gazeserve import topics
+__all__ = [
+    "HMMBankOnline",
+    "SequentialConfig",
+    "SequentialHMMEstimator",
+    "SequentialHMMGoalModel",
+    "common_goals",
+    "trial_symbols",
+]
 
 
 def trial_symbols(trial: TrialRecord, alphabet: LabelAlphabet) -> tuple[np.ndarray, np.ndarray]:
@@ -48,70 +57,10 @@ def common_goals(trials: Sequence[TrialRecord]) -> tuple[str, ...]:
     return goals
 
 
-class HMMBankOnline(OnlineFixationModel):
-    """Online scoring of K HMMs over duration-expanded fixations (shared by the HMM models)."""
-
-    def __init__(
-        self,
-        goals: Sequence[str],
-        bank: ForwardBank,
-        alphabet: LabelAlphabet,
-        dt_ms: float,
-        n_max: int,
-        prior: dict[str, float] | None = None,
-    ) -> None:
-        super().__init__(goals, prior)
-        self.bank = bank
-        self.alphabet = alphabet
-        self.dt_ms = dt_ms
-        self.n_max = n_max
-
-    def symbols(self, obs: FixationEvidence) -> np.ndarray | int:
-        return self.alphabet.symbol(obs.group, obs.goal)
-
-    def _key(self, obs: FixationEvidence) -> Any:
-        return (obs.group, obs.goal, repeats(obs.duration_ms, self.dt_ms, self.n_max))
-
-    def _scores(self) -> np.ndarray:
-        return self.bank.loglik
-
-    def _peek(self, obs: FixationEvidence) -> np.ndarray:
-        return self.bank.peek(self.symbols(obs), repeats(obs.duration_ms, self.dt_ms, self.n_max))
-
-    def _commit(self, obs: FixationEvidence) -> np.ndarray:
-        return self.bank.push(self.symbols(obs), repeats(obs.duration_ms, self.dt_ms, self.n_max))
-
-    def reset(self) -> None:
-        super().reset()
-        self.bank.reset()
-
-
-class SequentialHMMEstimator(GoalEstimator):
+class SequentialHMMEstimator(HMMGoalEstimator):
     """One CategoricalHMM per goal on duration-expanded label sequences (eqs. 3–4)."""
 
     MODEL = "sequential-hmm"
-
-    def __init__(
-        self,
-        n_states: int = 3,
-        dt_ms: float = 250.0,
-        n_max: int = 3,
-        n_iter: int = 100,
-        tol: float = 1e-2,
-        n_init: int = 2,
-        emission_floor: float = EMISSION_FLOOR,
-        prior: dict[str, float] | None = None,
-        random_state: int = 0,
-    ) -> None:
-        self.n_states = n_states
-        self.dt_ms = dt_ms
-        self.n_max = n_max
-        self.n_iter = n_iter
-        self.tol = tol
-        self.n_init = n_init
-        self.emission_floor = emission_floor
-        self.prior = prior
-        self.random_state = random_state
 
     def fit(self, trials: Sequence[TrialRecord]) -> SequentialHMMEstimator:
         self.goals_ = common_goals(trials)
@@ -123,25 +72,11 @@ class SequentialHMMEstimator(GoalEstimator):
             if not seqs:
                 raise ValueError(f"no training trial with fixations has goal {g!r}")
             self.hmms_.append(
-                fit_hmm(
-                    seqs,
-                    self.n_states,
-                    self.alphabet_.n_features,
-                    n_iter=self.n_iter,
-                    tol=self.tol,
-                    n_init=self.n_init,
-                    random_state=self.random_state + 100 * k,
-                    emission_floor=self.emission_floor,
-                    what=f"HMM for goal {g!r}",
-                )
+                self._fit_one(seqs, self.alphabet_.n_features, self.random_state + 100 * k, f"HMM for goal {g!r}")
             )
         self.converged_ = [h.converged for h in self.hmms_]
         self.n_trials_ = len(trials)
         return self
-
-    def _check_fitted(self) -> None:
-        if not hasattr(self, "hmms_"):
-            raise RuntimeError("SequentialHMMEstimator is not fitted: call fit() or load a model file")
 
     def online(self, goals: Sequence[str]) -> HMMBankOnline:
         self._check_fitted()
@@ -163,71 +98,31 @@ class SequentialHMMEstimator(GoalEstimator):
         return np.array([h.to_hmmlearn().score(x[:, None]) for h in self.hmms_])
 
     # --- model file ----------------------------------------------------------------------------
-    def to_model_file(self, **training: Any) -> model_file.ModelFile:
-        self._check_fitted()
-        return model_file.ModelFile(
-            model=self.MODEL,
-            goals=list(self.goals_),
-            alphabet=list(self.alphabet_.symbols),
-            params={
-                "n_states": self.n_states,
-                "dt_ms": self.dt_ms,
-                "n_max": self.n_max,
-                "emission_floor": self.emission_floor,
-            },
-            hmms=[h.to_dict() for h in self.hmms_],
-            training={"n_trials": self.n_trials_, **training},
-        )
+    def _fitted_hmms(self) -> list[FittedHMM]:
+        return self.hmms_
 
-    def save(self, path: str | Path, **training: Any) -> Path:
-        return model_file.save(path, self.to_model_file(**training))
+    def _alphabet_symbols(self) -> list[str]:
+        return list(self.alphabet_.symbols)
 
-    @classmethod
-    def from_model_file(cls, mf: model_file.ModelFile, prior: dict[str, float] | None = None) -> SequentialHMMEstimator:
-        if mf.model != cls.MODEL:
-            raise model_file.ModelFileError(f"model file holds a {mf.model!r} model, expected {cls.MODEL!r}")
-        p = mf.params
-        est = cls(
-            n_states=int(p.get("n_states", 3)),
-            dt_ms=float(p.get("dt_ms", 250.0)),
-            n_max=int(p.get("n_max", 3)),
-            prior=prior,
-        )
-        est.goals_ = tuple(mf.goals)
-        est.alphabet_ = LabelAlphabet(est.goals_)
-        if list(est.alphabet_.symbols) != mf.alphabet:
+    def _restore(self, mf: model_file.ModelFile) -> None:
+        self.goals_ = tuple(mf.goals)
+        self.alphabet_ = LabelAlphabet(self.goals_)
+        if list(self.alphabet_.symbols) != mf.alphabet:
             raise model_file.ModelFileError(f"alphabet {mf.alphabet} does not match goals {mf.goals}")
-        est.hmms_ = [FittedHMM.from_dict(h) for h in mf.hmms]
-        est.converged_ = [h.converged for h in est.hmms_]
-        est.n_trials_ = int(mf.training.get("n_trials", 0))
-        return est
-
-    @classmethod
-    def load(cls, path: str | Path, prior: dict[str, float] | None = None) -> SequentialHMMEstimator:
-        return cls.from_model_file(model_file.load(path), prior)
+        self.hmms_ = [FittedHMM.from_dict(h) for h in mf.hmms]
+        self.converged_ = [h.converged for h in self.hmms_]
 
 
-class SequentialConfig(GoalModelConfig):
+class SequentialConfig(HMMGoalModelConfig):
     model_name: str = "hmm"
-    device: str = "*"
     #: path of a model file written by ``gazeserve train`` (model ``sequential-hmm``)
     model_path: str
 
 
-class SequentialHMMGoalModel(GoalModelComponent):
+class SequentialHMMGoalModel(HMMGoalModelComponent):
     """Goal probabilities from per-goal HMMs over labelled fixations (Aronson et al. eqs. 3–4)."""
 
     Config = SequentialConfig
+    Estimator = SequentialHMMEstimator
     summary = "goal probabilities from one HMM per goal over duration-expanded labelled fixations"
     config: SequentialConfig
-
-    def __init__(self, config: SequentialConfig | None = None) -> None:
-        super().__init__(config)
-        # Load at construction so a bad path or file fails the rig at start, naming the file.
-        self.estimator = SequentialHMMEstimator.load(self.config.model_path, prior=self.config.prior)
-
-    def make_online(self, goals: Sequence[str]) -> HMMBankOnline:
-        return self.estimator.online(goals)
-
-    def evidence_topics(self) -> list[topics.Topic[Any]]:
-        return [topics.labeled_fixation(self.config.device)]
