@@ -18,9 +18,19 @@ from collections.abc import Awaitable, Callable
 from gazeserve.drivers.clock_sync import RateEstimator
 from pydantic import Field
 
-from gazeserve.component import ComponentConfig, Context
+from gazeserve.component import Component, ComponentConfig, Context
 
-__all__ = ["Backoff", "DriverConfig", "LinkLost", "LinkState", "connected", "first_failure", "run_link"]
+__all__ = [
+    "Backoff",
+    "DriverConfig",
+    "LinkDriver",
+    "LinkLost",
+    "LinkState",
+    "clock_metrics",
+    "connected",
+    "first_failure",
+    "run_link",
+]
 
 log = logging.getLogger("gazeserve.drivers.link")
 
@@ -112,6 +122,46 @@ class LinkState:
         }
         m.update(self.extra_metrics())
         return m
+
+
+def clock_metrics(offset_s: float | None, rtt_s: float | None = None) -> dict[str, float]:
+    """Health metrics of a clock estimate: ``clock_offset_s`` and ``clock_rtt_s``, once known."""
+    m: dict[str, float] = {}
+    if offset_s is not None:
+        m["clock_offset_s"] = offset_s
+        if rtt_s is not None:
+            m["clock_rtt_s"] = rtt_s
+    return m
+
+
+class LinkDriver(Component):
+    """An eye-tracker driver: :func:`run_link` around the driver's :meth:`session`.
+
+    A subclass says where its device is (:meth:`endpoint`), resets its per-run state in
+    :meth:`prepare`, streams in :meth:`session` and reports its clock in :meth:`clock_metrics`.
+    """
+
+    config: DriverConfig
+    state: LinkState
+
+    def endpoint(self) -> str:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def prepare(self) -> None:
+        """Set up the state of one run (clock estimators, mergers); called before the first session."""
+
+    async def session(self, ctx: Context) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def clock_metrics(self) -> dict[str, float]:
+        """Extra health metrics (clock offset, round trip), see :func:`clock_metrics`."""
+        return {}
+
+    async def run(self, ctx: Context) -> None:
+        self.state = LinkState(self.endpoint())
+        self.state.extra_metrics = self.clock_metrics
+        self.prepare()
+        await run_link(ctx, self.config, self.state, lambda: self.session(ctx))
 
 
 async def run_link(

@@ -38,12 +38,12 @@ import msgpack
 import zmq
 import zmq.asyncio
 from gazeserve.drivers.clock_sync import ClockProbe, MidpointClockSync
-from gazeserve.drivers.link import DriverConfig, LinkLost, LinkState, connected, first_failure, run_link
+from gazeserve.drivers.link import DriverConfig, LinkDriver, LinkLost, clock_metrics, connected, first_failure
 from gazeserve.pipelines.plane_mapping import Surface, thesis_surface
 from pydantic import Field, ValidationError
 
 from gazeserve import topics
-from gazeserve.component import Component, Context
+from gazeserve.component import Context
 from gazeserve.messages import Fixation, GazeSample
 
 __all__ = ["FixationMerger", "MergedFixation", "PupilCore", "PupilCoreConfig"]
@@ -184,7 +184,7 @@ def _pos(d: dict[str, Any], key: str = "norm_pos") -> tuple[float, float]:
     return float(x), float(y)
 
 
-class PupilCore(Component):
+class PupilCore(LinkDriver):
     """Gaze, surface gaze, merged fixations and blinks from Pupil Capture, in host time."""
 
     Config = PupilCoreConfig
@@ -192,32 +192,29 @@ class PupilCore(Component):
 
     config: PupilCoreConfig
 
-    async def run(self, ctx: Context) -> None:
+    def endpoint(self) -> str:
+        return f"tcp://{self.config.host}:{self.config.port}"
+
+    def prepare(self) -> None:
         cfg = self.config
-        endpoint = f"tcp://{cfg.host}:{cfg.port}"
-        self.state = state = LinkState(endpoint)
         self.clock = MidpointClockSync(window=max(16, cfg.clock_probes * 2), remeasure_s=cfg.remeasure_s)
         self.merger = FixationMerger(cfg.fixation_close_s)
         self.to_plane = cfg.surface_geometry.to_plane_point
         # Recent surface gaze (Pupil time s, plane mm), to put fixations on the plane.
         self._plane_trail: collections.deque[tuple[float, float, float]] = collections.deque(maxlen=2000)
 
-        def extra() -> dict[str, float]:
-            m: dict[str, float] = {}
-            if self.clock.offset_s is not None:
-                m["clock_offset_s"] = self.clock.offset_s
-                m["clock_rtt_s"] = float(self.clock.rtt_s or 0.0)
-            return m
+    def clock_metrics(self) -> dict[str, float]:
+        return clock_metrics(self.clock.offset_s, float(self.clock.rtt_s or 0.0))
 
-        state.extra_metrics = extra
+    async def run(self, ctx: Context) -> None:
         self._zctx = zmq.asyncio.Context()
         try:
-            await run_link(ctx, cfg, state, lambda: self._session(ctx, endpoint))
+            await super().run(ctx)
         finally:
             self._zctx.destroy(linger=0)
 
     # --- one connection ------------------------------------------------------------------------
-    async def _session(self, ctx: Context, endpoint: str) -> None:
+    async def session(self, ctx: Context) -> None:
         cfg = self.config
         req = self._zctx.socket(zmq.REQ)
         req.setsockopt(zmq.LINGER, 0)
@@ -225,7 +222,7 @@ class PupilCore(Component):
         sub.setsockopt(zmq.LINGER, 0)
         sub.setsockopt(zmq.RCVHWM, cfg.rcvhwm)
         try:
-            req.connect(endpoint)
+            req.connect(self.state.endpoint)
             sub_port = await self._request(ctx, req, "SUB_PORT")
             if not sub_port.isdigit():
                 raise LinkLost(f"Pupil Remote answered SUB_PORT with {sub_port!r}, expected a port number")
@@ -344,18 +341,26 @@ class PupilCore(Component):
             for b in d.get("base_data") or ()
             if isinstance(b, dict) and isinstance(b.get("diameter_3d"), int | float) and b["diameter_3d"] > 0
         ]
-        sample = GazeSample(
+        sample = self._sample(
+            ts, x, y, conf, "scene_norm", gaze3d_mm=g3t, pupil_diameter_mm=sum(diam) / len(diam) if diam else None
+        )
+        self._publish_gaze(ctx, sample)
+
+    def _sample(self, ts: float, x: float, y: float, conf: float, space: str, **fields: Any) -> GazeSample:
+        """A gaze datum at Pupil time ``ts`` (s) as a :class:`GazeSample` in host time."""
+        return GazeSample(
             t=self.clock.to_host(ts),
             device=self.config.device,
             t_device=ts,
             x=x,
             y=y,
-            space="scene_norm",
+            space=space,  # type: ignore[arg-type]
             confidence=min(1.0, max(0.0, conf)),
-            gaze3d_mm=g3t,
-            pupil_diameter_mm=sum(diam) / len(diam) if diam else None,
+            **fields,
         )
-        self.state.on_sample(ts)
+
+    def _publish_gaze(self, ctx: Context, sample: GazeSample) -> None:
+        self.state.on_sample(sample.t_device)
         ctx.publish(topics.gaze(self.config.device), sample)
 
     def _on_surface_gaze(self, ctx: Context, g: dict[str, Any]) -> None:
@@ -364,23 +369,12 @@ class PupilCore(Component):
             x, y = _pos(g)
             conf = _num(g, "confidence") if "confidence" in g else 1.0
             px, py = self.to_plane(x, y)
-            sample = GazeSample(
-                t=self.clock.to_host(ts),
-                device=self.config.device,
-                t_device=ts,
-                x=x,
-                y=y,
-                space="surface_norm",
-                confidence=min(1.0, max(0.0, conf)),
-                plane_x_mm=px,
-                plane_y_mm=py,
-            )
+            sample = self._sample(ts, x, y, conf, "surface_norm", plane_x_mm=px, plane_y_mm=py)
         except (MalformedDatum, ValidationError, ValueError, TypeError) as e:
             self.state.on_malformed(f"gaze_on_surfaces entry: {e}")
             return
-        self.state.on_sample(ts)
         self._plane_trail.append((ts, px, py))
-        ctx.publish(topics.gaze(self.config.device), sample)
+        self._publish_gaze(ctx, sample)
 
     def _plane_of(self, f: MergedFixation) -> tuple[float | None, float | None]:
         """Mean plane position (mm) of the surface gaze within the fixation, when there is any."""

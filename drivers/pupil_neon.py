@@ -28,7 +28,7 @@ import time
 from collections.abc import AsyncIterator
 from typing import Any, ClassVar
 
-from gazeserve.drivers.link import DriverConfig, LinkLost, LinkState, connected, first_failure, run_link
+from gazeserve.drivers.link import DriverConfig, LinkDriver, LinkLost, clock_metrics, connected, first_failure
 from pupil_labs.realtime_api.device import Device
 from pupil_labs.realtime_api.streaming.base import RTSPData, RTSPRawStreamer
 from pupil_labs.realtime_api.streaming.eye_events import BlinkEventData, FixationEventData, FixationOnsetEventData
@@ -44,7 +44,7 @@ from pupil_labs.realtime_api.time_echo import TimeOffsetEstimator
 from pydantic import Field, ValidationError
 
 from gazeserve import topics
-from gazeserve.component import Component, Context
+from gazeserve.component import Context
 from gazeserve.messages import Fixation, GazeSample
 
 __all__ = ["GAZE_BY_LENGTH", "PupilNeon", "PupilNeonConfig", "decode_eye_event", "decode_gaze"]
@@ -115,7 +115,7 @@ class PupilNeonConfig(DriverConfig):
     remeasure_s: float = Field(default=30.0, gt=0)
 
 
-class PupilNeon(Component):
+class PupilNeon(LinkDriver):
     """Gaze, Neon's own fixations and blinks from a Neon (or Invisible) Companion, in host time."""
 
     Config = PupilNeonConfig
@@ -123,10 +123,11 @@ class PupilNeon(Component):
 
     config: PupilNeonConfig
 
-    async def run(self, ctx: Context) -> None:
+    def endpoint(self) -> str:
         cfg = self.config
-        where = f"http://{cfg.host}:{cfg.port}" if cfg.host else "a Neon found by discovery"
-        self.state = state = LinkState(where)
+        return f"http://{cfg.host}:{cfg.port}" if cfg.host else "a Neon found by discovery"
+
+    def prepare(self) -> None:
         #: host monotonic − phone Unix time, s
         self.offset_s: float | None = None
         self.offset_rtt_s: float | None = None
@@ -135,16 +136,8 @@ class PupilNeon(Component):
         self._open_fix: dict[int, int] = {}  # onset start ns → fixation id
         self._last_xy: tuple[float, float] | None = None
 
-        def extra() -> dict[str, float]:
-            m: dict[str, float] = {}
-            if self.offset_s is not None:
-                m["clock_offset_s"] = self.offset_s
-            if self.offset_rtt_s is not None:
-                m["clock_rtt_s"] = self.offset_rtt_s
-            return m
-
-        state.extra_metrics = extra
-        await run_link(ctx, cfg, state, lambda: self._session(ctx))
+    def clock_metrics(self) -> dict[str, float]:
+        return clock_metrics(self.offset_s, self.offset_rtt_s)
 
     # --- connection ----------------------------------------------------------------------------
     async def _open_device(self, ctx: Context) -> Device:
@@ -161,7 +154,7 @@ class PupilNeon(Component):
         self.state.endpoint = f"http://{info.addresses[0]}:{info.port}"
         return Device.from_discovered_device(info)
 
-    async def _session(self, ctx: Context) -> None:
+    async def session(self, ctx: Context) -> None:
         cfg = self.config
         device = await self._open_device(ctx)
         try:

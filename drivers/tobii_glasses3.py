@@ -24,14 +24,14 @@ import time
 from typing import Any, ClassVar, Literal
 
 from gazeserve.drivers.clock_sync import OneWayClockSync
-from gazeserve.drivers.link import DriverConfig, LinkLost, LinkState, connected, run_link
+from gazeserve.drivers.link import DriverConfig, LinkDriver, LinkLost, clock_metrics, connected
 from pydantic import Field, ValidationError
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidHandshake
 from websockets.typing import Subprotocol
 
 from gazeserve import topics
-from gazeserve.component import Component, Context
+from gazeserve.component import Context
 from gazeserve.messages import GazeSample
 
 __all__ = ["TobiiGlasses3", "TobiiGlasses3Config", "parse_gaze_body"]
@@ -158,7 +158,7 @@ class _G3Connection:
             fut.cancel()
 
 
-class TobiiGlasses3(Component):
+class TobiiGlasses3(LinkDriver):
     """Gaze from Tobii Pro Glasses 3 onto ``gaze/<device>``, in host time."""
 
     Config = TobiiGlasses3Config
@@ -167,17 +167,20 @@ class TobiiGlasses3(Component):
     config: TobiiGlasses3Config
     _held: list[GazeSample] | None = None
 
-    async def run(self, ctx: Context) -> None:
+    def endpoint(self) -> str:
         cfg = self.config
-        url = f"ws://{cfg.host}:{cfg.port}{cfg.path}"
-        self.state = state = LinkState(url)
-        self.clock = OneWayClockSync(window_s=cfg.clock_window_s)
-        state.extra_metrics = lambda: {"clock_offset_s": self.clock.offset_s} if self.clock.offset_s is not None else {}
-        await run_link(ctx, cfg, state, lambda: self._session(ctx, url))
+        return f"ws://{cfg.host}:{cfg.port}{cfg.path}"
 
-    async def _session(self, ctx: Context, url: str) -> None:
+    def prepare(self) -> None:
+        self.clock = OneWayClockSync(window_s=self.config.clock_window_s)
+
+    def clock_metrics(self) -> dict[str, float]:
+        return clock_metrics(self.clock.offset_s)
+
+    async def session(self, ctx: Context) -> None:
         cfg = self.config
         state = self.state
+        url = state.endpoint
         topic = topics.gaze(cfg.device)
         try:
             with ctx.idle():

@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import asyncio
-import itertools
 from pathlib import Path
 
 import pytest
+from driver_contract import check_contract, stream, wait_health
 from gazeserve.drivers.fakes.pupil_remote_fake import PupilDatum, PupilRemoteFake, datums_from_recording
 from gazeserve.drivers.pupil_core import FixationMerger, PupilCore, PupilCoreConfig
 
 from gazeserve import topics
-from gazeserve.messages import Fixation, GazeSample, Health
+from gazeserve.messages import Fixation
 from gazeserve.recordings import read_gaze_recording
 from gazeserve.testing import collect, loopback_bus, running
 
@@ -28,34 +28,12 @@ def driver_for(fake: PupilRemoteFake, **kw: object) -> PupilCore:
     return PupilCore(PupilCoreConfig(host="127.0.0.1", port=fake.req_port, **kw))
 
 
-async def wait_health(sub, pred, timeout: float = 5.0) -> Health:
-    async with asyncio.timeout(timeout):
-        while True:
-            h = await sub.recv()
-            if pred(h):
-                return h
-
-
-def check_contract(got: list[GazeSample], fake: PupilRemoteFake) -> float:
-    t_dev = [s.t_device for s in got]
-    assert all(b > a for a, b in itertools.pairwise(t_dev)), "samples out of order"
-    sent = sorted(t for t in fake.truth if t_dev[0] <= t <= t_dev[-1])
-    assert sent == t_dev, f"lost {len(sent) - len(t_dev)} samples"
-    errors = [abs(s.t - fake.truth[s.t_device]) for s in got]
-    assert max(errors) < 0.002, f"host time error up to {max(errors) * 1e3:.3f} ms"
-    return max(errors)
-
-
 async def test_gaze_in_host_time_without_loss_at_200hz(neon_datums: list[PupilDatum]) -> None:
     fake = PupilRemoteFake(neon_datums)
     assert 190 < 1 / (neon_datums[1].t - neon_datums[0].t) < 210
     async with fake, loopback_bus() as bus:
-        sub = bus.subscribe(topics.gaze("pupil"), maxsize=4096)
-        health = bus.subscribe(topics.health("eyes"), maxsize=256)
-        async with running(driver_for(fake, fixations=False), bus, "eyes"):
-            got = await collect(sub, 400, timeout=6)
-            h = await wait_health(health, lambda h: h.metrics.get("samples", 0) >= 300)
-    check_contract(got, fake)
+        got, h = await stream(driver_for(fake, fixations=False), bus, 400, min_health_samples=300)
+    check_contract(got, fake.truth)
     assert all(s.space == "scene_norm" and s.gaze3d_mm is not None for s in got)
     assert h.status == "ok"
     assert 190 < h.metrics["rate_hz"] < 210
@@ -102,7 +80,7 @@ async def test_surface_gaze_goes_to_the_plane(neon_datums: list[PupilDatum]) -> 
     for s in got:
         # The default surface is the thesis LED surface: X = (0.5 − Xn)·404, Y = 43 + (1 − Yn)·280 mm.
         assert (s.plane_x_mm, s.plane_y_mm) == pytest.approx(((0.5 - s.x) * 404.0, 43.0 + (1.0 - s.y) * 280.0))
-    check_contract(got, fake)
+    check_contract(got, fake.truth)
 
 
 async def test_fixations_on_a_surface_get_plane_positions(neon_datums: list[PupilDatum]) -> None:
@@ -136,7 +114,7 @@ async def test_fake_killed_and_restarted_driver_reconnects(neon_datums: list[Pup
             after = await collect(sub, 100)
     assert "did not answer" in lost.detail
     assert back.metrics["reconnects"] >= 1
-    check_contract(after, fake)
+    check_contract(after, fake.truth)
 
 
 async def test_malformed_messages_are_counted_not_fatal(neon_datums: list[PupilDatum]) -> None:
@@ -152,7 +130,7 @@ async def test_malformed_messages_are_counted_not_fatal(neon_datums: list[PupilD
             sub.drain_nowait()
             got = await collect(sub, 50)
     assert h.status == "ok" and fake.malformed_sent == 8
-    check_contract(got, fake)
+    check_contract(got, fake.truth)
 
 
 async def test_blinks_become_events(neon_datums: list[PupilDatum]) -> None:

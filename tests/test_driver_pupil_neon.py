@@ -3,16 +3,15 @@
 from __future__ import annotations
 
 import asyncio
-import bisect
-import itertools
 from pathlib import Path
 
 import pytest
+from driver_contract import check_contract, stream, wait_health
 from gazeserve.drivers.fakes.neon_fake import PAYLOAD_LENGTHS, NeonFake, NeonRecording, gaze_payload
 from gazeserve.drivers.pupil_neon import GAZE_BY_LENGTH, PupilNeon, PupilNeonConfig
 
 from gazeserve import topics
-from gazeserve.messages import Fixation, GazeSample, Health
+from gazeserve.messages import Fixation, GazeSample
 from gazeserve.testing import collect, loopback_bus, running
 
 pytestmark = pytest.mark.timeout(30)
@@ -27,29 +26,9 @@ def driver_for(fake: NeonFake, **kw: object) -> PupilNeon:
     return PupilNeon(PupilNeonConfig(host="127.0.0.1", port=fake.http_port, **kw))
 
 
-async def wait_health(sub, pred, timeout: float = 5.0) -> Health:
-    async with asyncio.timeout(timeout):
-        while True:
-            h = await sub.recv()
-            if pred(h):
-                return h
-
-
-def check_contract(got: list[GazeSample], fake: NeonFake) -> float:
-    """In order, no loss, host time within 2 ms of when the fake's sample was due; max error (s)."""
-    t_dev = [s.t_device for s in got]
-    assert all(b > a for a, b in itertools.pairwise(t_dev)), "samples out of order"
-    sent_dev = [d for d, _ in fake.truth]
+def check_neon(got: list[GazeSample], fake: NeonFake) -> float:
     # RTP carries 90 kHz ticks: a datum's reconstructed device time is within 1/90000 s of the sent one.
-    lo = bisect.bisect_left(sent_dev, t_dev[0] - 1e-4)
-    hi = bisect.bisect_right(sent_dev, t_dev[-1] + 1e-4)
-    assert hi - lo == len(got), f"lost {hi - lo - len(got)} samples"
-    errors = []
-    for s, (d, due) in zip(got, fake.truth[lo:hi], strict=True):
-        assert abs(s.t_device - d) < 2e-5
-        errors.append(abs(s.t - due))
-    assert max(errors) < 0.002, f"host time error up to {max(errors) * 1e3:.3f} ms"
-    return max(errors)
+    return check_contract(got, fake.truth, device_tolerance_s=2e-5)
 
 
 def test_fake_payloads_have_the_lengths_the_library_decodes(neon_rec: NeonRecording) -> None:
@@ -61,12 +40,8 @@ def test_fake_payloads_have_the_lengths_the_library_decodes(neon_rec: NeonRecord
 async def test_gaze_in_host_time_without_loss_at_200hz(neon_rec: NeonRecording) -> None:
     fake = NeonFake(neon_rec)
     async with fake, loopback_bus() as bus:
-        sub = bus.subscribe(topics.gaze("neon"), maxsize=4096)
-        health = bus.subscribe(topics.health("eyes"), maxsize=256)
-        async with running(driver_for(fake), bus, "eyes"):
-            got = await collect(sub, 400, timeout=8)
-            h = await wait_health(health, lambda h: h.metrics.get("samples", 0) >= 300)
-    check_contract(got, fake)
+        got, h = await stream(driver_for(fake), bus, 400, min_health_samples=300, timeout=8)
+    check_neon(got, fake)
     assert all(s.space == "scene_px" for s in got)
     first_valid = next(s for s in got if s.valid)
     assert 0 < first_valid.x < 1600 and 0 < first_valid.y < 1200
@@ -82,7 +57,7 @@ async def test_every_payload_layout_is_decoded(neon_rec: NeonRecording, payload:
         sub = bus.subscribe(topics.gaze("neon"), maxsize=4096)
         async with running(driver_for(fake, eye_events=False, time_echo_measurements=10), bus):
             got = await collect(sub, 100, timeout=8)
-    check_contract(got, fake)
+    check_neon(got, fake)
     if payload.startswith("eye"):
         assert all(s.pupil_diameter_mm is not None and 1.0 < s.pupil_diameter_mm < 9.0 for s in got if s.valid)
 
@@ -123,7 +98,7 @@ async def test_fake_killed_and_restarted_driver_reconnects(neon_rec: NeonRecordi
             after = await collect(sub, 100)
     assert "reconnecting" in lost.detail
     assert back.metrics["reconnects"] >= 1
-    check_contract(after, fake)
+    check_neon(after, fake)
 
 
 async def test_malformed_datums_are_counted_not_fatal(neon_rec: NeonRecording) -> None:
@@ -140,7 +115,7 @@ async def test_malformed_datums_are_counted_not_fatal(neon_rec: NeonRecording) -
             sub.drain_nowait()
             got = await collect(sub, 50)
     assert h.status == "ok" and fake.malformed_sent == 7
-    check_contract(got, fake)
+    check_neon(got, fake)
 
 
 async def test_silent_stream_trips_the_deadline(neon_rec: NeonRecording) -> None:

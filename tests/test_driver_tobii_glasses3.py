@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import asyncio
-import itertools
 from pathlib import Path
 
 import pytest
+from driver_contract import check_contract, stream, wait_health
 from gazeserve.drivers.fakes.tobii_g3_fake import TobiiG3Fake, read_gazedata_lines
 from gazeserve.drivers.tobii_glasses3 import TobiiGlasses3, TobiiGlasses3Config, parse_gaze_body
 
 from gazeserve import topics
-from gazeserve.messages import Event, GazeSample, Health
+from gazeserve.messages import Event
 from gazeserve.testing import collect, loopback_bus, running
 
 pytestmark = pytest.mark.timeout(30)
@@ -25,34 +25,11 @@ def driver_for(fake: TobiiG3Fake, **kw: object) -> TobiiGlasses3:
     return TobiiGlasses3(TobiiGlasses3Config(host="127.0.0.1", port=fake.port, **kw))
 
 
-async def wait_health(sub, pred, timeout: float = 5.0) -> Health:
-    async with asyncio.timeout(timeout):
-        while True:
-            h = await sub.recv()
-            if pred(h):
-                return h
-
-
-def check_contract(got: list[GazeSample], fake: TobiiG3Fake) -> float:
-    """In order, no loss against what the fake sent, host times within 2 ms; returns the max error."""
-    t_dev = [s.t_device for s in got]
-    assert all(b > a for a, b in itertools.pairwise(t_dev)), "samples out of order"
-    sent = sorted(t for t in fake.truth if t_dev[0] <= t <= t_dev[-1])
-    assert sent == t_dev, f"lost {len(sent) - len(t_dev)} samples"
-    errors = [abs(s.t - fake.truth[s.t_device]) for s in got]
-    assert max(errors) < 0.002, f"host time error up to {max(errors) * 1e3:.3f} ms"
-    return max(errors)
-
-
 async def test_streams_in_host_time_without_loss_at_100hz(shared_data: Path) -> None:
     fake = TobiiG3Fake.from_recording(recording(shared_data))
     async with fake, loopback_bus() as bus:
-        sub = bus.subscribe(topics.gaze("tobii"), maxsize=4096)
-        health = bus.subscribe(topics.health("eyes"), maxsize=256)
-        async with running(driver_for(fake, gaze_frequency_hz=100), bus, "eyes"):
-            got = await collect(sub, 200, timeout=6)
-            h = await wait_health(health, lambda h: h.metrics.get("samples", 0) >= 150)
-    check_contract(got, fake)
+        got, h = await stream(driver_for(fake, gaze_frequency_hz=100), bus, 200, min_health_samples=150)
+    check_contract(got, fake.truth)
     assert got[0].t_device == min(fake.truth), "the samples right behind the subscription answer were dropped"
     assert fake.gaze_frequency == 100
     assert all(s.space == "scene_norm" and s.device == "tobii" for s in got)
@@ -71,13 +48,9 @@ async def test_streams_in_host_time_without_loss_at_100hz(shared_data: Path) -> 
 async def test_50hz_when_configured(shared_data: Path) -> None:
     fake = TobiiG3Fake.from_recording(recording(shared_data))
     async with fake, loopback_bus() as bus:
-        sub = bus.subscribe(topics.gaze("tobii"), maxsize=4096)
-        health = bus.subscribe(topics.health("eyes"), maxsize=256)
-        async with running(driver_for(fake, gaze_frequency_hz=50), bus, "eyes"):
-            got = await collect(sub, 60, timeout=6)
-            h = await wait_health(health, lambda h: h.metrics.get("samples", 0) >= 50)
+        got, h = await stream(driver_for(fake, gaze_frequency_hz=50), bus, 60, min_health_samples=50)
     assert fake.gaze_frequency == 50
-    check_contract(got, fake)
+    check_contract(got, fake.truth)
     assert 45.0 < h.metrics["rate_hz"] < 55.0
 
 
@@ -92,7 +65,7 @@ async def test_empty_samples_are_dropouts(shared_data: Path) -> None:
     lost = [s for s in got if not s.valid]
     assert lost, "the recording's empty samples must arrive as dropouts"
     assert all(s.x is None and s.y is None and s.confidence == 0.0 for s in lost)
-    check_contract(got, fake)
+    check_contract(got, fake.truth)
 
 
 async def test_keepalive_keeps_the_stream_beyond_its_timeout(shared_data: Path) -> None:
@@ -101,7 +74,7 @@ async def test_keepalive_keeps_the_stream_beyond_its_timeout(shared_data: Path) 
         sub = bus.subscribe(topics.gaze("tobii"), maxsize=4096)
         async with running(driver_for(fake, keepalive_period_s=0.1), bus):
             got = await collect(sub, 150, timeout=6)
-    check_contract(got, fake)
+    check_contract(got, fake.truth)
 
 
 async def test_silent_stream_trips_the_deadline(shared_data: Path) -> None:
@@ -136,7 +109,7 @@ async def test_fake_killed_and_restarted_driver_reconnects(shared_data: Path) ->
             after = await collect(sub, 50)
     assert "reconnecting" in lost.detail
     assert back.metrics["reconnects"] >= 1
-    check_contract(after, fake)
+    check_contract(after, fake.truth)
 
 
 async def test_malformed_frames_are_counted_not_fatal(shared_data: Path) -> None:
@@ -153,7 +126,7 @@ async def test_malformed_frames_are_counted_not_fatal(shared_data: Path) -> None
             got = await collect(sub, 30)
     assert h.status == "ok"
     assert fake.malformed_sent == 6
-    check_contract(got, fake)
+    check_contract(got, fake.truth)
 
 
 @pytest.mark.parametrize(

@@ -41,6 +41,7 @@ import numpy as np
 from aiohttp import web
 from aiortsp.rtcp.parser import RTCP, SR
 from dpkt.rtp import RTP
+from gazeserve.drivers.fakes.peer import FakePeer, ReplayPacer, cancel_tasks
 
 __all__ = ["PAYLOAD_LENGTHS", "NeonFake", "NeonRecording"]
 
@@ -156,7 +157,7 @@ class _RtspSession:
     writer: asyncio.StreamWriter | None = None
 
 
-class NeonFake:
+class NeonFake(FakePeer):
     """Neon Companion on 127.0.0.1: REST status, RTSP/RTP gaze and eye events, Time Echo."""
 
     def __init__(
@@ -173,8 +174,9 @@ class NeonFake:
     ) -> None:
         if payload not in PAYLOAD_LENGTHS:
             raise ValueError(f"unknown payload {payload!r}; expected one of {sorted(PAYLOAD_LENGTHS)}")
-        if speed <= 0:
-            raise ValueError(f"speed must be positive, got {speed}")
+        super().__init__()
+        t_ns = recording.t_ns
+        self.pacer = ReplayPacer((t_ns - t_ns[0]) / 1e9, speed, period_s=float(np.median(np.diff(t_ns[:50]))) / 1e9)
         self.rec = recording
         self.payload = payload
         self.speed = speed
@@ -248,11 +250,7 @@ class NeonFake:
 
     async def stop(self) -> None:
         """Kill it: every connection drops, nothing is served or streamed."""
-        for t in self._tasks:
-            t.cancel()
-        for t in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await t
+        await cancel_tasks(self._tasks)
         self._tasks = []
         for w in list(self._writers):
             w.close()
@@ -269,19 +267,6 @@ class NeonFake:
             if sock is not None:
                 sock.close()
         self._rtp_sock = self._rtcp_sock = None
-
-    async def __aenter__(self) -> NeonFake:
-        await self.start()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.stop()
-
-    async def wait_finished(self) -> None:
-        """Wait until a non-looping replay has sent its last sample."""
-        if self._tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await asyncio.shield(self._tasks[0])
 
     def inject(self, kind: str = "bad_length", n: int = 1) -> None:
         """Queue malformed datums: ``bad_length`` (gaze of 13 bytes), ``bad_event`` (unknown event
@@ -482,40 +467,30 @@ class NeonFake:
                     self._send_sr(sess)
 
     async def _produce(self) -> None:
-        rec = self.rec
+        rec, pacer = self.rec, self.pacer
         t0 = int(rec.t_ns[0])
-        period_ns = int(np.median(np.diff(rec.t_ns[:50])))
-        span_ns = int(rec.t_ns[-1]) - t0 + period_ns
-        t_start = time.monotonic()
-
-        def due_of(t_ns: int, lap: int) -> float:
-            return t_start + (lap * span_ns + t_ns - t0) / 1e9 / self.speed
 
         def ns_of(t_ns: int, lap: int) -> int:
-            return round(self.device_time(due_of(t_ns, lap)) * 1e9)
+            return round(self.device_time(pacer.due((t_ns - t0) / 1e9, lap)) * 1e9)
 
-        last_keepalive = t_start
-        for lap in itertools.count():
-            ev = 0
-            events = rec.events
-            for i in range(len(rec)):
-                t_ns = int(rec.t_ns[i])
-                due = due_of(t_ns, lap)
-                delay = due - time.monotonic()
-                if delay > 0:
-                    await asyncio.sleep(delay)
-                while ev < len(events) and events[ev][0] <= t_ns:
-                    self._emit_event(events[ev], lap, ns_of, due)
-                    ev += 1
-                if due - last_keepalive >= 1.0:
-                    last_keepalive = due
-                    self._send_rtp("eye_events", struct.pack("!i", 5), self.device_time(due))  # keep-alive
-                t_dev = self.device_time(due)
-                if self._send_rtp("gaze", gaze_payload(rec, i, self.payload), t_dev):
-                    self.truth.append((t_dev, due))
-                    self.sent += 1
-            if not self.loop:
-                return
+        last_keepalive = time.monotonic()
+        ev = 0
+        events = rec.events
+        async for lap, i, due in pacer.paced(self.loop):
+            if i == 0:
+                ev = 0
+            t_ns = int(rec.t_ns[i])
+            while ev < len(events) and events[ev][0] <= t_ns:
+                self._emit_event(events[ev], lap, ns_of, due)
+                ev += 1
+            if due - last_keepalive >= 1.0:
+                last_keepalive = due
+                self._send_rtp("eye_events", struct.pack("!i", 5), self.device_time(due))  # keep-alive
+            t_dev = self.device_time(due)
+            if self._send_rtp("gaze", gaze_payload(rec, i, self.payload), t_dev):
+                self.truth.append((t_dev, due))
+                self.sent += 1
+        self._finished.set()
 
     def _emit_event(self, event: tuple[int, int, Any], lap: int, ns_of: Any, due: float) -> None:
         _, kind, r = event

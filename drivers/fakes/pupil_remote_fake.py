@@ -25,7 +25,6 @@ datum's Pupil timestamp maps to the host time it was due in :attr:`truth`. :meth
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import itertools
 import logging
 import math
@@ -37,6 +36,7 @@ import msgpack
 import numpy as np
 import zmq
 import zmq.asyncio
+from gazeserve.drivers.fakes.peer import FakePeer, ReplayPacer, cancel_tasks
 
 from gazeserve.recordings import GazeRecording
 
@@ -98,7 +98,7 @@ def surface_from_scene(x: float, y: float) -> tuple[float, float]:
     return (x - 0.2) / 0.6, (y - 0.1) / 0.8
 
 
-class PupilRemoteFake:
+class PupilRemoteFake(FakePeer):
     """Pupil Remote + IPC publisher on 127.0.0.1 ephemeral ports, replaying ``datums``."""
 
     def __init__(
@@ -113,10 +113,8 @@ class PupilRemoteFake:
         loop: bool = True,
         host: str = "127.0.0.1",
     ) -> None:
-        if speed <= 0:
-            raise ValueError(f"speed must be positive, got {speed}")
-        if len(datums) < 2:
-            raise ValueError("a replay needs at least two datums")
+        super().__init__()
+        self.pacer = ReplayPacer([d.t for d in datums], speed)
         self.datums = datums
         self.speed = speed
         self.clock_offset_s = clock_offset_s
@@ -139,7 +137,6 @@ class PupilRemoteFake:
         self._tasks: list[asyncio.Task[None]] = []
         self._inject: list[list[bytes]] = []
         self._id_counter = itertools.count()
-        self._finished = asyncio.Event()
 
     # --- clock and lifecycle -------------------------------------------------------------------
     def pupil_time(self, t_host: float | None = None) -> float:
@@ -178,27 +175,13 @@ class PupilRemoteFake:
 
     async def stop(self) -> None:
         """Kill it: stop answering and publishing, close every socket."""
-        for t in self._tasks:
-            t.cancel()
-        for t in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await t
+        await cancel_tasks(self._tasks)
         self._tasks = []
         if self._ctx is not None:
             for s in (self._rep, self._pub, self._ipc_sub):
                 s.close(linger=0)
             self._ctx.term()
             self._ctx = None
-
-    async def __aenter__(self) -> PupilRemoteFake:
-        await self.start()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.stop()
-
-    async def wait_finished(self) -> None:
-        await self._finished.wait()
 
     def inject(self, kind: str = "bad_msgpack", n: int = 1) -> None:
         """Queue ``n`` malformed messages: ``bad_msgpack``, ``one_frame``, ``bad_fields``, ``nan``."""
@@ -246,57 +229,48 @@ class PupilRemoteFake:
 
     async def _produce(self) -> None:
         datums = self.datums
-        t0 = datums[0].t
-        span = datums[-1].t - t0 + (datums[1].t - datums[0].t)
-        t_start = time.monotonic()
         frame_period = 1.0 / WORLD_FPS
-        next_frame = t_start + frame_period
+        next_frame = time.monotonic() + frame_period
         history: list[dict[str, Any]] = []  # fixation detector window (gaze datums)
         since_frame: list[dict[str, Any]] = []  # gaze since the last world frame (for surfaces)
         recent_id: int | None = None
         blinking = False
-        for lap in itertools.count():
-            for d in datums:
-                due = t_start + (lap * span + d.t - t0) / self.speed
-                delay = due - time.monotonic()
-                if delay > 0:
-                    await asyncio.sleep(delay)
-                while self._inject:
-                    await self._pub.send_multipart(self._inject.pop(0))
-                    self.malformed_sent += 1
-                ts = round(self.pupil_time(due), 6)
-                gaze = {
-                    "topic": "gaze.3d.01.",
-                    "norm_pos": [d.x, d.y],
-                    "confidence": d.confidence,
-                    "timestamp": ts,
-                    "gaze_point_3d": [(d.x - 0.5) * 1000.0, (0.5 - d.y) * 700.0, 600.0],
-                    "base_data": [],
-                }
-                await self._send("gaze.3d.01.", gaze)
-                self.truth[ts] = due
-                self.sent += 1
-                if (d.confidence < 0.1) != blinking:
-                    blinking = not blinking
-                    await self._send(
-                        "blinks",
-                        {
-                            "topic": "blinks",
-                            "type": "onset" if blinking else "offset",
-                            "confidence": 1.0,
-                            "timestamp": ts,
-                        },
-                    )
-                if d.confidence >= 0.6:
-                    history.append(gaze)
-                since_frame.append(gaze)
-                if due >= next_frame:
-                    next_frame += frame_period
-                    recent_id = await self._world_frame(history, since_frame, recent_id, ts)
-                    since_frame = []
-            if not self.loop:
-                self._finished.set()
-                return
+        async for _, i, due in self.pacer.paced(self.loop):
+            d = datums[i]
+            while self._inject:
+                await self._pub.send_multipart(self._inject.pop(0))
+                self.malformed_sent += 1
+            ts = round(self.pupil_time(due), 6)
+            gaze = {
+                "topic": "gaze.3d.01.",
+                "norm_pos": [d.x, d.y],
+                "confidence": d.confidence,
+                "timestamp": ts,
+                "gaze_point_3d": [(d.x - 0.5) * 1000.0, (0.5 - d.y) * 700.0, 600.0],
+                "base_data": [],
+            }
+            await self._send("gaze.3d.01.", gaze)
+            self.truth[ts] = due
+            self.sent += 1
+            if (d.confidence < 0.1) != blinking:
+                blinking = not blinking
+                await self._send(
+                    "blinks",
+                    {
+                        "topic": "blinks",
+                        "type": "onset" if blinking else "offset",
+                        "confidence": 1.0,
+                        "timestamp": ts,
+                    },
+                )
+            if d.confidence >= 0.6:
+                history.append(gaze)
+            since_frame.append(gaze)
+            if due >= next_frame:
+                next_frame += frame_period
+                recent_id = await self._world_frame(history, since_frame, recent_id, ts)
+                since_frame = []
+        self._finished.set()
 
     async def _world_frame(
         self, history: list[dict[str, Any]], since_frame: list[dict[str, Any]], recent_id: int | None, ts: float

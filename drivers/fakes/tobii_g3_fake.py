@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from gazeserve.drivers.fakes.peer import FakePeer, ReplayPacer
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 from websockets.typing import Subprotocol
@@ -70,7 +71,7 @@ class _Client:
     keepalive_until: float = 0.0
 
 
-class TobiiG3Fake:
+class TobiiG3Fake(FakePeer):
     """Glasses 3 websocket peer on 127.0.0.1 replaying ``samples`` (``(timestamp, data)`` pairs)."""
 
     def __init__(
@@ -84,8 +85,8 @@ class TobiiG3Fake:
         clock_offset_s: float = 1234.5,
         loop: bool = True,
     ) -> None:
-        if speed <= 0:
-            raise ValueError(f"speed must be positive, got {speed}")
+        super().__init__()
+        self.pacer = ReplayPacer([ts for ts, _ in samples], speed)
         self.samples = samples
         self.speed = speed
         self.host = host
@@ -104,7 +105,6 @@ class TobiiG3Fake:
         self._producer: asyncio.Task[None] | None = None
         self._inject: list[str] = []
         self._signal_ids = itertools.count(1)
-        self._finished = asyncio.Event()
         self._inject_frames: dict[str, Any] = {}
 
     @classmethod
@@ -141,17 +141,6 @@ class TobiiG3Fake:
             await self._server.wait_closed()
             self._server = None
         self._clients.clear()
-
-    async def __aenter__(self) -> TobiiG3Fake:
-        await self.start()
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        await self.stop()
-
-    async def wait_finished(self) -> None:
-        """Wait until a non-looping replay has sent its last sample."""
-        await self._finished.wait()
 
     def inject(self, kind: str = "not_json", n: int = 1) -> None:
         """Queue ``n`` malformed frames for subscribers: ``not_json``, ``bad_body``, ``nan``."""
@@ -214,22 +203,11 @@ class TobiiG3Fake:
 
     # --- streaming -----------------------------------------------------------------------------
     async def _produce(self) -> None:
-        samples = self.samples
-        ts0 = samples[0][0]
-        rec_span = samples[-1][0] - ts0 + (samples[1][0] - samples[0][0])
-        t_start = time.monotonic()
-        for lap in itertools.count():
-            for i, (ts, data) in enumerate(samples):
-                if self.gaze_frequency == 50 and i % 2:
-                    continue  # set to 50 Hz, the glasses send every other sample of their 100 Hz
-                due = t_start + (lap * rec_span + ts - ts0) / self.speed
-                delay = due - time.monotonic()
-                if delay > 0:
-                    await asyncio.sleep(delay)
-                await self._emit(due, data)
-            if not self.loop:
-                self._finished.set()
-                return
+        # Set to 50 Hz, the glasses send every other sample of their 100 Hz.
+        every_other = lambda i: self.gaze_frequency == 50 and i % 2 == 1  # noqa: E731
+        async for _, i, due in self.pacer.paced(self.loop, skip=every_other):
+            await self._emit(due, self.samples[i][1])
+        self._finished.set()
 
     async def _emit(self, due: float, data: dict[str, Any]) -> None:
         now = time.monotonic()
