@@ -255,6 +255,24 @@ def test_angular_dispersion_close_to_exact_pairwise_angle() -> None:
         assert exact * 0.98 <= ad.value() <= exact * 1.0001
 
 
+def test_angular_dispersion_frozen_equals_sliding() -> None:
+    rng = np.random.default_rng(4)
+    pts = rng.normal(0.0, 0.5, (60, 2))
+    sliding = AngularDispersion(Geometry(), "visual_deg")
+    frozen = AngularDispersion(Geometry(), "visual_deg")
+    for i, (a, b) in enumerate(pts):
+        probe = (a + 0.3, b - 0.2)
+        assert frozen.value_with(*probe) == sliding.value_with(*probe)
+        assert frozen.value_with(a, b) == sliding.value_with(a, b)  # memoised projections reused by push
+        sliding.push(i, a, b)
+        frozen.push(i, a, b)
+        if i == 20:
+            frozen.freeze()
+        assert frozen.value() == sliding.value() > 0.0 or i == 0
+    with pytest.raises(RuntimeError, match="frozen"):
+        frozen.drop_before(5)
+
+
 def test_salvucci_dispersion_slides() -> None:
     sd = SalvucciDispersion()
     for i, (a, b) in enumerate([(0, 0), (2, 1), (1, 3), (1, 1)]):

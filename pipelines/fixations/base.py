@@ -135,6 +135,9 @@ class SalvucciDispersion:
             return 0.0
         return (max(ex.hi[0][1], x) - min(ex.lo[0][1], x)) + (max(ey.hi[0][1], y) - min(ey.lo[0][1], y))
 
+    def freeze(self) -> None:
+        """The window will only grow from now on (two deques are cheap enough to keep)."""
+
 
 class AngularDispersion:
     """Largest angle between gaze directions in the window (Pupil's form), degrees.
@@ -143,6 +146,11 @@ class AngularDispersion:
     on ``k`` fixed axes of the tangent plane at the window's first direction, so it is O(k) per
     sample. The widest projection underestimates the true diameter by at most ``1 − cos(90°/k)``
     (under 2 % for k = 8), negligible against fixation thresholds.
+
+    Two speed-ups that leave every value unchanged: the projections computed by :meth:`value_with`
+    are reused by the :meth:`push` of the same position that usually follows, and after
+    :meth:`freeze` (the window will never lose its front again: an announced fixation only grows)
+    the sliding deques give way to plain running maxima and minima.
     """
 
     def __init__(self, geometry: Geometry, space: str, k: int = 8) -> None:
@@ -150,7 +158,10 @@ class AngularDispersion:
         self.space = space
         self.k = k
         self._axes: list[tuple[float, float, float]] | None = None
-        self._ext = [_Extremes() for _ in range(k)]
+        self._ext: list[_Extremes] | None = [_Extremes() for _ in range(k)]
+        self._hi: list[float] = []
+        self._lo: list[float] = []
+        self._memo: tuple[float, float, list[float]] | None = None  # (x, y, projections) of value_with
 
     def _basis(self, d: tuple[float, float, float]) -> None:
         dv = np.array(d)
@@ -164,29 +175,69 @@ class AngularDispersion:
             ax = math.cos(a) * e1 + math.sin(a) * e2
             self._axes.append((float(ax[0]), float(ax[1]), float(ax[2])))
 
+    def _project(self, x: float, y: float) -> list[float]:
+        m = self._memo
+        if m is not None and m[0] == x and m[1] == y:
+            return m[2]
+        d0, d1, d2 = self.geometry.direction(x, y, self.space)
+        return [d0 * ax[0] + d1 * ax[1] + d2 * ax[2] for ax in self._axes]  # type: ignore[union-attr]
+
     def push(self, i: int, x: float, y: float) -> None:
-        d = self.geometry.direction(x, y, self.space)
         if self._axes is None:
-            self._basis(d)
-        for ext, ax in zip(self._ext, self._axes, strict=True):  # type: ignore[arg-type]
-            ext.push(i, d[0] * ax[0] + d[1] * ax[1] + d[2] * ax[2])
+            self._basis(self.geometry.direction(x, y, self.space))
+        ps = self._project(x, y)
+        self._memo = None
+        if self._ext is None:
+            hi, lo = self._hi, self._lo
+            for j, p in enumerate(ps):
+                if p > hi[j]:
+                    hi[j] = p
+                elif p < lo[j]:
+                    lo[j] = p
+            return
+        for ext, p in zip(self._ext, ps, strict=True):
+            ext.push(i, p)
 
     def drop_before(self, i: int) -> None:
+        if self._ext is None:
+            raise RuntimeError("a frozen window cannot drop samples")
         for ext in self._ext:
             ext.drop_before(i)
 
+    def freeze(self) -> None:
+        """From now on samples are only added (running extremes instead of sliding deques)."""
+        if self._ext is None or not self._ext[0].hi:
+            return
+        self._hi = [e.hi[0][1] for e in self._ext]
+        self._lo = [e.lo[0][1] for e in self._ext]
+        self._ext = None
+
+    def _chord(self) -> float:
+        if self._ext is None:
+            return max(h - lo for h, lo in zip(self._hi, self._lo, strict=True))
+        return max(ext.width() for ext in self._ext)
+
     def value(self) -> float:
-        chord = max(ext.width() for ext in self._ext)
-        return math.degrees(2.0 * math.asin(min(1.0, chord / 2.0)))
+        return math.degrees(2.0 * math.asin(min(1.0, self._chord() / 2.0)))
 
     def value_with(self, x: float, y: float) -> float:
         if self._axes is None:
             return 0.0
-        d = self.geometry.direction(x, y, self.space)
+        ps = self._project(x, y)
+        self._memo = (x, y, ps)
         chord = 0.0
-        for ext, ax in zip(self._ext, self._axes, strict=True):
-            p = d[0] * ax[0] + d[1] * ax[1] + d[2] * ax[2]
-            chord = max(chord, max(ext.hi[0][1], p) - min(ext.lo[0][1], p))
+        if self._ext is None:
+            for p, h, lo in zip(ps, self._hi, self._lo, strict=True):
+                w = (p if p > h else h) - (p if p < lo else lo)
+                if w > chord:
+                    chord = w
+        else:
+            for ext, p in zip(self._ext, ps, strict=True):
+                h = ext.hi[0][1]
+                lo = ext.lo[0][1]
+                w = (p if p > h else h) - (p if p < lo else lo)
+                if w > chord:
+                    chord = w
         return math.degrees(2.0 * math.asin(min(1.0, chord / 2.0)))
 
 
@@ -468,6 +519,7 @@ class StreamingDetector(ABC):
             if self._long_enough(f):
                 f.announced = True
                 f.samples = None
+                f.disp.freeze()
                 f.id = self._next_id
                 self._next_id += 1
                 f.last_update_t = f.end_t
