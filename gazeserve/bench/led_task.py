@@ -98,7 +98,7 @@ class TrialResult:
 
 def run_trial(seed: int, assist: bool, dt: float = 0.01, max_trial_s: float = 60.0) -> TrialResult:
     """Run one seeded trial in lockstep and measure it."""
-    from gazeserve.messages import Fixation
+    from gazeserve.pipelines.fixations.component import fixation_message
     from gazeserve.pipelines.goal_queue import GoalQueueCore
     from gazeserve.pipelines.motion_controller import MotionControllerConfig, MotionControllerCore
     from gazeserve.sim.world import SimWorld, WorldConfig
@@ -138,23 +138,7 @@ def run_trial(seed: int, assist: bool, dt: float = 0.01, max_trial_s: float = 60
             x = None if px is None else px / mm_per_deg
             y = None if py is None else py / mm_per_deg
             for ev in detector.update(s.t, x, y, s.confidence, px, py):
-                fx = Fixation(
-                    t=s.t,
-                    device=device,
-                    id=ev.id,
-                    status="closed" if ev.kind == "close" else "open",
-                    start_t=ev.start_t,
-                    end_t=ev.end_t,
-                    x=ev.x,
-                    y=ev.y,
-                    space="visual_deg",
-                    dispersion=max(ev.dispersion, 0.0),
-                    n_samples=ev.n_samples,
-                    confidence=min(max(ev.confidence, 0.0), 1.0),
-                    plane_x_mm=ev.plane_x,
-                    plane_y_mm=ev.plane_y,
-                    goal_eligible=ev.goal_eligible,
-                )
+                fx = fixation_message(ev, t=s.t, device=device, space="visual_deg")
                 lf = label_fixation(fx, obs.scene, obs.robot.keypoints)
                 before = set(queue.queued) | {queue.current}
                 if queue.on_fixation(lf) and lf.goal not in before:

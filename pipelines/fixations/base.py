@@ -18,8 +18,10 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections import deque
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Literal
+from itertools import repeat
+from typing import Any, Literal
 
 import numpy as np
 from gazeserve.pipelines.fixations.geometry import Geometry
@@ -28,6 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 __all__ = [
     "AngularDispersion",
+    "Columns",
     "DetectorParams",
     "FixationEvent",
     "RunningFixation",
@@ -58,6 +61,35 @@ class FixationEvent:
     @property
     def duration_ms(self) -> float:
         return (self.end_t - self.start_t) * 1000.0
+
+
+@dataclass(slots=True)
+class Columns:
+    """A recording's gate-checked samples for batch segmentation (one entry per accepted sample).
+
+    Missing samples have NaN ``x``/``y`` and ``conf`` 0; ``px``/``py`` (optional secondary
+    coordinates) are object arrays holding None where a sample has none.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    valid: np.ndarray
+    conf: np.ndarray
+    px: np.ndarray | None = None
+    py: np.ndarray | None = None
+
+    def rows(self, velocity: np.ndarray | None = None) -> Iterator[tuple[Any, ...]]:
+        """Plain-Python rows ``(t, x, y, valid, conf, px, py)``; with ``velocity``,
+        ``(t, x, y, valid, v, conf, px, py)`` (the argument order of the velocity state machine)."""
+        n = self.t.shape[0]
+        cols: list[Iterable[Any]] = [self.t.tolist(), self.x.tolist(), self.y.tolist(), self.valid.tolist()]
+        if velocity is not None:
+            cols.append(velocity.tolist())
+        cols.append(self.conf.tolist())
+        cols.append(self.px.tolist() if self.px is not None else repeat(None, n))
+        cols.append(self.py.tolist() if self.py is not None else repeat(None, n))
+        return zip(*cols)  # noqa: B905 - equal lengths by construction; repeat() is endless
 
 
 class DetectorParams(BaseModel):
@@ -462,31 +494,34 @@ class StreamingDetector(ABC):
         if self.dt is None:
             head = t[:17]
             self.dt = float(np.median(np.diff(head))) if head.size > 1 else 0.001
-        return self._run_batch(t, x, y, valid, c, px, py)
+        return self._run_batch(Columns(t, x, y, valid, c, px, py))
 
-    def _run_batch(
-        self,
-        t: np.ndarray,
-        x: np.ndarray,
-        y: np.ndarray,
-        valid: np.ndarray,
-        conf: np.ndarray,
-        px: np.ndarray | None,
-        py: np.ndarray | None,
-    ) -> list[FixationEvent]:
+    def _run_batch(self, cols: Columns) -> list[FixationEvent]:
         """Default batch: the streaming path, sample by sample."""
         self._start()
-        out: list[FixationEvent] = []
-        n = t.shape[0]
-        tl, xl, yl, okl, cl = t.tolist(), x.tolist(), y.tolist(), valid.tolist(), conf.tolist()
-        pxl = px.tolist() if px is not None else [None] * n
-        pyl = py.tolist() if py is not None else [None] * n
         ingest = self._ingest
-        for i in range(n):
-            ev = ingest(tl[i], xl[i], yl[i], okl[i], cl[i], pxl[i], pyl[i])
+        out: list[FixationEvent] = []
+        for row in cols.rows():
+            ev = ingest(*row)
             if ev:
                 out += ev
         return out + self._finish()
+
+    def _run_rows(
+        self, step: Callable[..., list[FixationEvent]], rows: Iterable[tuple[Any, ...]]
+    ) -> list[FixationEvent]:
+        """``step(i, *row)`` for every row of a batch, in order; the events they return, concatenated.
+
+        Leaves the sample counter after the last row, as streaming would.
+        """
+        out: list[FixationEvent] = []
+        i = -1
+        for i, row in enumerate(rows):
+            ev = step(i, *row)
+            if ev:
+                out += ev
+        self._i = i + 1
+        return out
 
     @property
     def counts(self) -> dict[str, int]:

@@ -35,7 +35,7 @@ from gazeserve import topics
 from gazeserve.component import Component, ComponentConfig, Context
 from gazeserve.messages import Fixation, GazeSample
 
-__all__ = ["FixationDetector", "make_detector"]
+__all__ = ["FixationDetector", "fixation_message", "make_detector"]
 
 log = logging.getLogger("gazeserve.fixations")
 
@@ -57,6 +57,32 @@ def make_detector(
     if method == "ibmm":
         return IBMMDetector(ibmm or IBMMParams(), space)
     raise ValueError(f"unknown fixation method {method!r}, expected ivt, idt or ibmm")
+
+
+def fixation_message(ev: FixationEvent, *, t: float, device: str, space: str, method: str = "") -> Fixation:
+    """The bus message for a detector event (``open``/``update`` → ``status="open"``), published at ``t``.
+
+    ``x``/``y``/``dispersion`` are the event's (in ``space`` units), ``plane_*_mm`` its secondary
+    coordinates; dispersion and confidence are clamped to the message's ranges.
+    """
+    return Fixation(
+        t=t,
+        device=device,
+        id=ev.id,
+        status="closed" if ev.kind == "close" else "open",
+        start_t=ev.start_t,
+        end_t=ev.end_t,
+        x=ev.x,
+        y=ev.y,
+        space=space,  # type: ignore[arg-type]
+        dispersion=max(ev.dispersion, 0.0),
+        n_samples=ev.n_samples,
+        confidence=min(max(ev.confidence, 0.0), 1.0),
+        plane_x_mm=ev.plane_x,
+        plane_y_mm=ev.plane_y,
+        goal_eligible=ev.goal_eligible,
+        method=method,
+    )
 
 
 class FixationDetector(Component):
@@ -101,29 +127,15 @@ class FixationDetector(Component):
         return det
 
     def _to_message(self, ev: FixationEvent, device: str, space: str, now: float, method: str) -> Fixation:
-        plane = self.config.coordinates == "plane"
-        k = self.config.plane_mm_per_deg
-        if plane and k is not None:
-            # detected in degrees; the mm centroid rode along as the secondary coordinates
-            ev = replace(ev, x=ev.plane_x, y=ev.plane_y, dispersion=ev.dispersion * k)  # type: ignore[arg-type]
-        return Fixation(
-            t=now,
-            device=device,
-            id=ev.id,
-            status="closed" if ev.kind == "close" else "open",
-            start_t=ev.start_t,
-            end_t=ev.end_t,
-            x=ev.x,
-            y=ev.y,
-            space="plane_mm" if plane else space,  # type: ignore[arg-type]
-            dispersion=ev.dispersion,
-            n_samples=ev.n_samples,
-            confidence=ev.confidence,
-            plane_x_mm=ev.x if plane else ev.plane_x,
-            plane_y_mm=ev.y if plane else ev.plane_y,
-            goal_eligible=ev.goal_eligible,
-            method=method,
-        )
+        if self.config.coordinates == "plane":
+            k = self.config.plane_mm_per_deg
+            if k is not None:
+                # detected in degrees; the mm centroid rode along as the secondary coordinates
+                ev = replace(ev, x=ev.plane_x, y=ev.plane_y, dispersion=ev.dispersion * k)  # type: ignore[arg-type]
+            # detected in mm: the centroid is the plane position
+            ev = replace(ev, plane_x=ev.x, plane_y=ev.y)
+            space = "plane_mm"
+        return fixation_message(ev, t=now, device=device, space=space, method=method)
 
     def handle(self, s: GazeSample) -> list[tuple[str, str, FixationEvent]]:
         """Feed one sample; returns (device, space, event) for every event it completed."""

@@ -17,8 +17,13 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-from gazeserve.pipelines.fixations.base import DetectorParams, FixationEvent, RunningFixation, StreamingDetector
+from gazeserve.pipelines.fixations.base import (
+    Columns,
+    DetectorParams,
+    FixationEvent,
+    RunningFixation,
+    StreamingDetector,
+)
 from gazeserve.pipelines.fixations.velocity import StreamingSmoother, batch_smooth, window_samples
 from pydantic import Field
 
@@ -78,31 +83,12 @@ class IDTDetector(StreamingDetector):
         s = self._ring[j % sm.n]
         return self._segment(j, s[0], xs, ys, s[1], s[2], s[3], s[4])
 
-    def _run_batch(
-        self,
-        t: np.ndarray,
-        x: np.ndarray,
-        y: np.ndarray,
-        valid: np.ndarray,
-        conf: np.ndarray,
-        px: np.ndarray | None,
-        py: np.ndarray | None,
-    ) -> list[FixationEvent]:
+    def _run_batch(self, cols: Columns) -> list[FixationEvent]:
         """Batch: positions smoothed at once (same numbers as streaming), then the same segmentation."""
         n = self._smoothing_window()
         if n:
-            x, y = batch_smooth(t, x, y, valid, n, self.dt or 0.001)
-        m = t.shape[0]
-        tl, xl, yl, okl, cl = t.tolist(), x.tolist(), y.tolist(), valid.tolist(), conf.tolist()
-        pxl = px.tolist() if px is not None else [None] * m
-        pyl = py.tolist() if py is not None else [None] * m
-        out: list[FixationEvent] = []
-        seg = self._segment
-        for i in range(m):
-            ev = seg(i, tl[i], xl[i], yl[i], okl[i], cl[i], pxl[i], pyl[i])
-            if ev:
-                out += ev
-        self._i = m
+            cols.x, cols.y = batch_smooth(cols.t, cols.x, cols.y, cols.valid, n, self.dt or 0.001)
+        out = self._run_rows(self._segment, cols.rows())
         self._end(self._cur, out)
         self._cur = None
         return out

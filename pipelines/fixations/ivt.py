@@ -39,7 +39,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from gazeserve.pipelines.fixations.base import DetectorParams, FixationEvent, RunningFixation, StreamingDetector
+from gazeserve.pipelines.fixations.base import (
+    Columns,
+    DetectorParams,
+    FixationEvent,
+    RunningFixation,
+    StreamingDetector,
+)
 from gazeserve.pipelines.fixations.velocity import StreamingVelocity, batch_velocity, window_samples
 from pydantic import Field
 
@@ -126,30 +132,12 @@ class VelocityDetector(StreamingDetector):
         s = self._ring[i % n]
         return self.step(i, s[0], s[1], s[2], s[3], v, s[4], s[5], s[6])
 
-    def _run_batch(
-        self,
-        t: np.ndarray,
-        x: np.ndarray,
-        y: np.ndarray,
-        valid: np.ndarray,
-        conf: np.ndarray,
-        px: np.ndarray | None,
-        py: np.ndarray | None,
-    ) -> list[FixationEvent]:
+    def _run_batch(self, cols: Columns) -> list[FixationEvent]:
         """All accepted samples at once: vectorised velocity, then the same state machine."""
         self._start()
         assert self._vel is not None and self.dt is not None
-        v = batch_velocity(t, x, y, valid, self._vel.n, self.dt)
-        out: list[FixationEvent] = []
-        step = self.step
-        tl, xl, yl, okl, vl, cl = t.tolist(), x.tolist(), y.tolist(), valid.tolist(), v.tolist(), conf.tolist()
-        pxl = px.tolist() if px is not None else [None] * len(tl)
-        pyl = py.tolist() if py is not None else [None] * len(tl)
-        for i in range(len(tl)):
-            ev = step(i, tl[i], xl[i], yl[i], okl[i], vl[i], cl[i], pxl[i], pyl[i])
-            if ev:
-                out += ev
-        self._i = len(tl)
+        v = batch_velocity(cols.t, cols.x, cols.y, cols.valid, self._vel.n, self.dt)
+        out = self._run_rows(self.step, cols.rows(v))
         self._end(self._cur, out)
         self._cur = None
         self._spike = []
