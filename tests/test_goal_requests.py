@@ -168,3 +168,14 @@ async def test_ovr_without_a_model_file_says_there_is_nothing_to_reload() -> Non
             await collect(out, 1)
             reply = await _ask(bus, reload_key("ovr-hmm"))
     assert reply["ok"] is False and "no model file to reload" in reply["error"]
+
+
+async def test_a_stopped_instance_refuses_requests(files) -> None:
+    """The bus keeps a queryable until it closes; a stopped (e.g. restarted) instance must not act."""
+    comp = SequentialHMMGoalModel(SequentialHMMGoalModel.Config(model_path=files["a"]))
+    async with loopback_bus() as bus:
+        async with running(comp, bus, scene=SCENE):
+            assert (await _ask(bus, reset_key("hmm")))["ok"] is True
+        for key in (reset_key("hmm"), reload_key("hmm")):
+            reply = await _ask(bus, key)
+            assert "stopped" in str(reply["error"])
