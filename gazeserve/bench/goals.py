@@ -120,10 +120,11 @@ def main(args: argparse.Namespace) -> int:
     def fusion_pass() -> None:
         rng = np.random.default_rng(0)
         ps = rng.dirichlet(np.ones(3), size=1000).tolist()
-        core = FusionCore(goals, {"hmm": 1.0, "joystick": 1.0})
+        # as the component runs it: arrival times given, so staleness is tracked on every message
+        core = FusionCore(goals, {"hmm": 1.0, "joystick": 1.0}, stale_s=5.0)
         core.update_fixation(FixationEvidence(0, "goal:" + goals[0], goals[0], 300))
         for i, p in enumerate(ps):
-            core.update_model("hmm" if i % 2 else "joystick", goals, p)
+            core.update_model("hmm" if i % 2 else "joystick", goals, p, t_s=0.01 * i)
 
     rows.append(
         {
