@@ -138,7 +138,7 @@ class LinkDriver(Component):
     """An eye-tracker driver: :func:`run_link` around the driver's :meth:`session`.
 
     A subclass says where its device is (:meth:`endpoint`), resets its per-run state in
-    :meth:`prepare`, streams in :meth:`session` and reports its clock in :meth:`clock_metrics`.
+    :meth:`prepare`, streams in :meth:`session` and adds to health in :meth:`extra_metrics` (its clock estimate).
     """
 
     config: DriverConfig
@@ -153,13 +153,13 @@ class LinkDriver(Component):
     async def session(self, ctx: Context) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def clock_metrics(self) -> dict[str, float]:
-        """Extra health metrics (clock offset, round trip), see :func:`clock_metrics`."""
+    def extra_metrics(self) -> dict[str, float]:
+        """Extra health metrics, e.g. the clock estimate (see :func:`clock_metrics`)."""
         return {}
 
     async def run(self, ctx: Context) -> None:
         self.state = LinkState(self.endpoint())
-        self.state.extra_metrics = self.clock_metrics
+        self.state.extra_metrics = self.extra_metrics
         self.prepare()
         await run_link(ctx, self.config, self.state, lambda: self.session(ctx))
 

@@ -203,7 +203,7 @@ class PupilCore(LinkDriver):
         # Recent surface gaze (Pupil time s, plane mm), to put fixations on the plane.
         self._plane_trail: collections.deque[tuple[float, float, float]] = collections.deque(maxlen=2000)
 
-    def clock_metrics(self) -> dict[str, float]:
+    def extra_metrics(self) -> dict[str, float]:
         return clock_metrics(self.clock.offset_s, float(self.clock.rtt_s or 0.0))
 
     async def run(self, ctx: Context) -> None:

@@ -136,7 +136,7 @@ class PupilNeon(LinkDriver):
         self._open_fix: dict[int, int] = {}  # onset start ns → fixation id
         self._last_xy: tuple[float, float] | None = None
 
-    def clock_metrics(self) -> dict[str, float]:
+    def extra_metrics(self) -> dict[str, float]:
         return clock_metrics(self.offset_s, self.offset_rtt_s)
 
     # --- connection ----------------------------------------------------------------------------

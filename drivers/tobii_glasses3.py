@@ -174,7 +174,7 @@ class TobiiGlasses3(LinkDriver):
     def prepare(self) -> None:
         self.clock = OneWayClockSync(window_s=self.config.clock_window_s)
 
-    def clock_metrics(self) -> dict[str, float]:
+    def extra_metrics(self) -> dict[str, float]:
         return clock_metrics(self.clock.offset_s)
 
     async def session(self, ctx: Context) -> None:
