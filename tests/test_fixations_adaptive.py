@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
+import asyncio
+import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 from gazeserve.pipelines.fixations.base import FixationEvent
-from gazeserve.pipelines.fixations.batch import detect
+from gazeserve.pipelines.fixations.batch import detect, to_visual_deg
+from gazeserve.pipelines.fixations.component import FixationDetector
+from gazeserve.pipelines.fixations.geometry import DEFAULT_GEOMETRY
 from gazeserve.pipelines.fixations.ivt import IVTDetector, IVTParams
 
-from gazeserve.recordings import read_gaze_recording, read_neon_fixations
+from gazeserve import topics
+from gazeserve.messages import Fixation, GazeSample
+from gazeserve.recordings import GazeRecording, read_gaze_recording, read_neon_fixations
+from gazeserve.testing import collect, loopback_bus, running
 
 RATE = 200.0
 SIGMA_POS = 0.55  # ° per axis: at 200 Hz the 5-sample slope turns this into ~35 °/s of velocity noise
@@ -92,3 +99,73 @@ def test_neon_default_ivt_matches_neons_fixations(shared_data: Path) -> None:
     )
     assert matched / len(neon) >= 0.85
     assert len(ours) <= 1.3 * len(neon)  # not by merging or shattering
+
+
+def scene_norm_samples(device: str = "core") -> list[GazeSample]:
+    """The noisy 200 Hz trace as Pupil Core would publish it: normalized scene coordinates."""
+    geo = DEFAULT_GEOMETRY["pupil"]
+    t, x, y, _ = noisy_trace(seed=5)
+    out = []
+    for ti, xi, yi in zip(t.tolist(), x.tolist(), y.tolist(), strict=True):
+        u, v = geo.from_visual_deg(xi, yi, "scene_norm")
+        out.append(GazeSample(t=50.0 + ti, device=device, x=u, y=v, space="scene_norm", confidence=0.9))
+    return out
+
+
+def test_geometry_degree_conversion_round_trips_and_matches_batch() -> None:
+    geo = DEFAULT_GEOMETRY["neon"]
+    rec = GazeRecording(
+        t=np.array([0.0, 0.005]),
+        x=np.array([100.0, 1500.0]),
+        y=np.array([900.0, 40.0]),
+        confidence=np.ones(2),
+        space="scene_px",
+        rate_hz=200.0,
+        source="test",
+    )
+    az, el = to_visual_deg(rec, geo)
+    for k in range(2):
+        assert geo.to_visual_deg(float(rec.x[k]), float(rec.y[k]), "scene_px") == pytest.approx((az[k], el[k]))
+        assert geo.from_visual_deg(float(az[k]), float(el[k]), "scene_px") == pytest.approx((rec.x[k], rec.y[k]))
+    with pytest.raises(ValueError, match="plane_mm"):
+        geo.to_visual_deg(0.0, 0.0, "plane_mm")
+
+
+async def test_component_on_scene_norm_gaze_finds_fixations_on_the_bus() -> None:
+    ss = scene_norm_samples()
+    ss[10] = ss[10].model_copy(update={"x": 7.5})  # far outside the scene: a missing sample, counted
+    async with loopback_bus() as bus:
+        out = bus.subscribe(topics.fixation("core"), maxsize=256)
+        comp = FixationDetector(FixationDetector.Config(device="core", close_after_s=0.3))
+        async with running(comp, bus):
+            for s in ss:
+                bus.publish(topics.gaze("core"), s)
+                await asyncio.sleep(0)
+            got: list[Fixation] = await collect(out, 12, timeout=5.0)
+    closed_msgs = [f for f in got if f.status == "closed"]
+    assert len(closed_msgs) == 6
+    for f in closed_msgs:
+        assert f.space == "scene_norm" and 0.0 < f.x < 1.0 and 0.4 < f.y < 0.6
+    # the first one starts once the noise is known (0.25 s in); the others are whole
+    assert all(400.0 <= f.duration_ms <= 520.0 for f in closed_msgs[1:])
+    assert comp.detectors["core"].counts["nonfinite_xy"] == 1
+
+
+def test_component_defaults_on_neon_scene_pixels(shared_data: Path) -> None:
+    folder = shared_data / "neon_demo_recording"
+    rec = read_gaze_recording(folder)
+    neon = read_neon_fixations(folder)
+    comp = FixationDetector()  # shipped defaults: I-VT, native coordinates
+    events = []
+    for t, x, y, c in zip(rec.t.tolist(), rec.x.tolist(), rec.y.tolist(), rec.confidence.tolist(), strict=True):
+        ok = math.isfinite(x) and math.isfinite(y)
+        s = GazeSample(t=t, device="neon", x=x if ok else None, y=y if ok else None, space="scene_px", confidence=c)
+        events += [e for _, _, e in comp.handle(s)]
+    events += [e for _, _, e in comp._flush_all()]
+    ours = [e for e in events if e.kind == "close"]
+    matched = sum(
+        any(min(f.end_t, e) > max(f.start_t, s) for f in ours) for s, e in zip(neon.start_s, neon.end_s, strict=True)
+    )
+    assert matched / len(neon) >= 0.85
+    msg = comp._to_message(ours[0], "neon", "scene_px", 0.0, "ivt")
+    assert msg.space == "scene_px" and 0.0 < msg.x < 1600.0 and 0.0 < msg.y < 1200.0

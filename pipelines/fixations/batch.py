@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from gazeserve.pipelines.fixations.base import DetectorParams, FixationEvent
 from gazeserve.pipelines.fixations.component import Method, make_detector
-from gazeserve.pipelines.fixations.geometry import Geometry
+from gazeserve.pipelines.fixations.geometry import DEFAULT_GEOMETRY, Geometry
 from gazeserve.pipelines.fixations.ibmm import IBMMParams
 from gazeserve.pipelines.fixations.idt import IDTParams
 from gazeserve.pipelines.fixations.ivt import IVTParams
@@ -22,16 +22,6 @@ from gazeserve.pipelines.fixations.ivt import IVTParams
 from gazeserve.recordings import GazeRecording
 
 __all__ = ["DEFAULT_GEOMETRY", "BatchFixation", "detect", "fixation_mask", "to_visual_deg"]
-
-#: Scene-camera geometry per recording format (resolution, field of view), for degree conversion.
-DEFAULT_GEOMETRY: dict[str, Geometry] = {
-    # Neon scene camera: 1600×1200 px, 103°×77°
-    "neon": Geometry(fov_x_deg=103.0, fov_y_deg=77.0, width_px=1600, height_px=1200),
-    # Tobii Pro Glasses 3 scene camera: 95°×63° (16:9)
-    "tobii_g3": Geometry(fov_x_deg=95.0, fov_y_deg=63.0, width_px=1920, height_px=1080),
-    # Pupil Core scene camera at 1280×720
-    "pupil": Geometry(),
-}
 
 
 @dataclass(frozen=True)

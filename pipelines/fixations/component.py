@@ -6,9 +6,16 @@ Subscribes ``gaze/<device>`` and publishes :class:`~gazeserve.messages.Fixation`
 
 Coordinates (``coordinates``):
 
-- ``native``: detect in the sample's own ``x``/``y`` (its ``space``); thresholds are in those units
-  (the defaults are for ``visual_deg``: °, °/s). The fixation carries the native centroid and, when
-  the samples have them, the centroid of ``plane_x_mm``/``plane_y_mm``.
+- ``native``: detect in the sample's own ``x``/``y`` (its ``space``). The shipped thresholds are in
+  ° and °/s, so with ``to_degrees`` (default) scene-camera and surface positions (``scene_norm``:
+  Pupil Core, Tobii Glasses 3; ``scene_px``: Neon; ``surface_norm``) are first turned into visual
+  degrees through ``geometry`` (default: Neon's scene camera for ``scene_px``, Pupil Core's for
+  the normalized spaces — set it for other cameras) and the centroid is converted back, so the
+  fixation's ``x``/``y`` are in the sample's space while its ``dispersion`` is in degrees. A
+  position that is not finite or outside the space's plausible range becomes a missing sample
+  (counted as ``nonfinite_xy``). Other spaces (``visual_deg``, ``plane_mm``), or ``to_degrees``
+  off, are detected as they are, thresholds in their units. The fixation carries the centroid of
+  ``plane_x_mm``/``plane_y_mm`` too when the samples have them.
 - ``plane``: detect in ``plane_x_mm``/``plane_y_mm`` (samples without them are missing); thresholds
   are in mm and mm/s — or, with ``plane_mm_per_deg`` set (about 8.7 mm/° for a plane 0.5 m from the
   eye), in degrees, the positions being divided by it so the shipped degree defaults apply. The
@@ -22,13 +29,16 @@ open forever). Counters of rejected samples go out in the component's health.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import replace
 from typing import Literal
 
 from gazeserve.pipelines.fixations.base import FixationEvent, StreamingDetector
+from gazeserve.pipelines.fixations.geometry import DEFAULT_GEOMETRY, SCENE_SPACES, Geometry
 from gazeserve.pipelines.fixations.ibmm import IBMMDetector, IBMMParams
 from gazeserve.pipelines.fixations.idt import IDTDetector, IDTParams
 from gazeserve.pipelines.fixations.ivt import IVTDetector, IVTParams
+from gazeserve.pipelines.fixations.quality import DEFAULT_RANGES
 from pydantic import Field
 
 from gazeserve import topics
@@ -96,6 +106,12 @@ class FixationDetector(Component):
         coordinates: Literal["native", "plane"] = Field(
             default="native", description="detect in the samples' own x/y or in plane_x_mm/plane_y_mm"
         )
+        to_degrees: bool = Field(
+            default=True, description="native mode: scene/surface positions to visual degrees first (module doc)"
+        )
+        geometry: Geometry | None = Field(
+            default=None, description="scene camera for to_degrees; None: Neon's for scene_px, Pupil Core's otherwise"
+        )
         ivt: IVTParams = Field(default_factory=IVTParams)
         idt: IDTParams = Field(default_factory=IDTParams)
         ibmm: IBMMParams = Field(default_factory=IBMMParams)
@@ -112,8 +128,10 @@ class FixationDetector(Component):
         super().__init__(config)
         self.detectors: dict[str, StreamingDetector] = {}
         self._spaces: dict[str, str] = {}
+        self._detect_spaces: dict[str, str] = {}
 
-    def _detector(self, device: str, space: str) -> StreamingDetector:
+    def _detector(self, device: str, space: str, detect_space: str | None = None) -> StreamingDetector:
+        """The device's detector for samples in ``space``, detecting in ``detect_space`` (default: it)."""
         det = self.detectors.get(device)
         if det is None or self._spaces.get(device) != space:
             if det is not None:
@@ -121,10 +139,20 @@ class FixationDetector(Component):
                     "gaze from %s changed space %s → %s: restarting its detector", device, self._spaces[device], space
                 )
             c = self.config
-            det = make_detector(c.method, space, c.ivt, c.idt, c.ibmm)
+            det = make_detector(c.method, detect_space or space, c.ivt, c.idt, c.ibmm)
             self.detectors[device] = det
             self._spaces[device] = space
+            self._detect_spaces[device] = detect_space or space
         return det
+
+    def _geometry(self, space: str) -> Geometry | None:
+        """The geometry turning native ``space`` into degrees, or None when it is detected as it is."""
+        c = self.config
+        if c.coordinates != "native" or not c.to_degrees or space not in SCENE_SPACES:
+            return None
+        if c.geometry is not None:
+            return c.geometry
+        return DEFAULT_GEOMETRY["neon" if space == "scene_px" else "pupil"]
 
     def _to_message(self, ev: FixationEvent, device: str, space: str, now: float, method: str) -> Fixation:
         if self.config.coordinates == "plane":
@@ -135,6 +163,10 @@ class FixationDetector(Component):
             # detected in mm: the centroid is the plane position
             ev = replace(ev, plane_x=ev.x, plane_y=ev.y)
             space = "plane_mm"
+        elif (geo := self._geometry(space)) is not None:
+            # detected in degrees: the centroid back in the sample's space (dispersion stays in degrees)
+            x, y = geo.from_visual_deg(ev.x, ev.y, space)
+            ev = replace(ev, x=x, y=y)
         return fixation_message(ev, t=now, device=device, space=space, method=method)
 
     def handle(self, s: GazeSample) -> list[tuple[str, str, FixationEvent]]:
@@ -151,6 +183,17 @@ class FixationDetector(Component):
                 x = None if px is None else px / k
                 y = None if py is None else py / k
                 evs = det.update(s.t, x, y, s.confidence, px, py)
+        elif (geo := self._geometry(s.space)) is not None:
+            space = s.space
+            det = self._detector(s.device, space, "visual_deg")
+            x, y = s.x, s.y
+            if x is not None and y is not None:
+                lo, hi = DEFAULT_RANGES[space]
+                if math.isfinite(x) and math.isfinite(y) and lo <= x <= hi and lo <= y <= hi:
+                    x, y = geo.to_visual_deg(x, y, space)
+                else:
+                    x = y = math.nan
+            evs = det.update(s.t, x, y, s.confidence, s.plane_x_mm, s.plane_y_mm)
         else:
             space = s.space
             det = self._detector(s.device, space)
@@ -195,7 +238,7 @@ class FixationDetector(Component):
     def _fresh_after_flush(self, device: str, det: StreamingDetector) -> StreamingDetector:
         # A flushed detector has ended its stream; the next sample starts a new one (same rate).
         c = self.config
-        fresh = make_detector(c.method, self._spaces[device], c.ivt, c.idt, c.ibmm)
+        fresh = make_detector(c.method, self._detect_spaces[device], c.ivt, c.idt, c.ibmm)
         fresh.dt = det.dt
         fresh.gate.last_t = det.gate.last_t
         fresh.gate.counts = det.gate.counts
@@ -205,6 +248,8 @@ class FixationDetector(Component):
             fresh._refresh()
         if fresh.dt is not None:
             fresh._start()
+            if isinstance(det, IVTDetector) and isinstance(fresh, IVTDetector):
+                fresh.inherit_noise(det)
         return fresh
 
     def _publish(self, ctx: Context, events: list[tuple[str, str, FixationEvent]]) -> None:

@@ -18,7 +18,10 @@ import math
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-__all__ = ["Geometry", "screen_norm_to_deg"]
+__all__ = ["DEFAULT_GEOMETRY", "SCENE_SPACES", "Geometry", "screen_norm_to_deg"]
+
+#: Spaces a scene-camera (or surface) geometry turns into visual degrees.
+SCENE_SPACES = ("scene_norm", "scene_px", "surface_norm")
 
 
 class Geometry(BaseModel):
@@ -54,6 +57,47 @@ class Geometry(BaseModel):
             raise ValueError(f"no direction mapping for space {space!r}")
         n = math.sqrt(dx * dx + dy * dy + dz * dz)
         return (dx / n, dy / n, dz / n)
+
+    def _tangents(self) -> tuple[float, float]:
+        return 2.0 * math.tan(math.radians(self.fov_x_deg) / 2.0), 2.0 * math.tan(math.radians(self.fov_y_deg) / 2.0)
+
+    def to_visual_deg(self, x: float, y: float, space: str) -> tuple[float, float]:
+        """A scene/surface position as (azimuth, elevation) in degrees from the camera axis.
+
+        The same formula as :func:`~.batch.to_visual_deg` for whole recordings.
+        """
+        if space not in SCENE_SPACES:
+            raise ValueError(f"no degree conversion for space {space!r}")
+        if space == "scene_px":
+            u, v = x / self.width_px - 0.5, 0.5 - y / self.height_px
+        else:
+            u, v = x - 0.5, y - 0.5
+        tx, ty = self._tangents()
+        dx, dy = u * tx, v * ty
+        return math.degrees(math.atan(dx)), math.degrees(math.atan2(dy, math.sqrt(1.0 + dx * dx)))
+
+    def from_visual_deg(self, az: float, el: float, space: str) -> tuple[float, float]:
+        """The inverse of :meth:`to_visual_deg`."""
+        if space not in SCENE_SPACES:
+            raise ValueError(f"no degree conversion for space {space!r}")
+        dx = math.tan(math.radians(az))
+        dy = math.tan(math.radians(el)) * math.sqrt(1.0 + dx * dx)
+        tx, ty = self._tangents()
+        u, v = dx / tx, dy / ty
+        if space == "scene_px":
+            return (u + 0.5) * self.width_px, (0.5 - v) * self.height_px
+        return u + 0.5, v + 0.5
+
+
+#: Scene-camera geometry per tracker (resolution, field of view), for degree conversion.
+DEFAULT_GEOMETRY: dict[str, Geometry] = {
+    # Neon scene camera: 1600×1200 px, 103°×77°
+    "neon": Geometry(fov_x_deg=103.0, fov_y_deg=77.0, width_px=1600, height_px=1200),
+    # Tobii Pro Glasses 3 scene camera: 95°×63° (16:9)
+    "tobii_g3": Geometry(fov_x_deg=95.0, fov_y_deg=63.0, width_px=1920, height_px=1080),
+    # Pupil Core scene camera at 1280×720
+    "pupil": Geometry(),
+}
 
 
 def screen_norm_to_deg(

@@ -277,6 +277,14 @@ class IVTDetector(VelocityDetector):
         if self._n_obs % self._every == 0:
             self._retune()
 
+    def inherit_noise(self, prev: IVTDetector) -> None:
+        """Start from ``prev``'s noise window (same rate), e.g. a fresh detector after a stream pause."""
+        if self._every and len(prev._noise) == len(self._noise):
+            self._noise = list(prev._noise)
+            self._n_obs = prev._n_obs
+            if prev.noise_sigma is not None:
+                self._retune()
+
     def _retune(self) -> None:
         """New σ̂ from the window's median speed; thresholds = configured × max(1, λ·σ̂ / threshold)."""
         p = self.params
