@@ -372,34 +372,47 @@ class Bus:
                 s._check_deadline(now)
 
     # --- request / reply -----------------------------------------------------------------------
-    def serve(self, key: str, handler: QueryHandler) -> None:
+    def serve(self, key: str, handler: QueryHandler) -> Any:
         """Answer zenoh queries on a rig-relative key with ``await handler(request) -> reply``.
 
         Request and reply are msgpack maps (the query's payload, or its selector parameters when
-        it has none). The handler runs on the loop; a failure replies with an error.
+        it has none). The handler runs on the loop; a failure replies with an error. Returns the
+        queryable; :meth:`unserve` it when its owner stops.
         """
         full = self.key(key)
         loop = self.loop
 
         def on_query(query: zenoh.Query) -> None:
             # zenoh thread: hand off only. Reply and drop the query from the loop side.
+            request: dict[str, Any] | None = {}
             try:
-                request: dict[str, Any] = {}
                 if query.payload is not None:
                     data = msgpack.unpackb(query.payload.to_bytes(), raw=False)
-                    if isinstance(data, dict):
-                        request = data
+                    request = data if isinstance(data, dict) else None
                 else:
                     request = dict(query.parameters)
             except Exception:
-                request = {"_malformed": True}
+                request = None
             asyncio.run_coroutine_threadsafe(self._answer(query, full, handler, request), loop)
 
-        self._queryables.append(self.session.declare_queryable(full, on_query))
+        queryable = self.session.declare_queryable(full, on_query)
+        self._queryables.append(queryable)
+        return queryable
 
-    async def _answer(self, query: zenoh.Query, key: str, handler: QueryHandler, request: dict[str, Any]) -> None:
+    def unserve(self, queryable: Any) -> None:
+        """Stop answering on a queryable from :meth:`serve` (from the loop, never from its callback)."""
+        if queryable in self._queryables:
+            self._queryables.remove(queryable)
+            try:
+                queryable.undeclare()
+            except Exception:  # session already closed
+                pass
+
+    async def _answer(
+        self, query: zenoh.Query, key: str, handler: QueryHandler, request: dict[str, Any] | None
+    ) -> None:
         try:
-            if request.get("_malformed"):
+            if request is None:
                 raise ValueError("request payload is not a msgpack map")
             reply = await handler(request)
             payload = msgpack.packb(reply, use_bin_type=True)

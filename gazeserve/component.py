@@ -63,6 +63,7 @@ class Context:
         self.last_beat = time.monotonic()
         self._idle = 0
         self._subs: list[Subscription[Any]] = []
+        self._queryables: list[Any] = []
 
     # --- time ----------------------------------------------------------------------------------
     @staticmethod
@@ -130,7 +131,8 @@ class Context:
         return sub
 
     def serve(self, key: str, handler: QueryHandler) -> None:
-        self.bus.serve(key, handler)
+        """Answer queries on a rig-relative key while this component runs (undeclared when it stops)."""
+        self._queryables.append(self.bus.serve(key, handler))
 
     def event(self, name: str, detail: str = "", **data: Any) -> None:
         self.bus.emit_event(self.name, name, detail, data)
@@ -160,6 +162,10 @@ class Context:
                 )
 
     def close(self) -> None:
+        """Close this component's subscriptions and queryables (the supervisor calls it on every exit)."""
         for s in self._subs:
             s.close()
         self._subs.clear()
+        for q in self._queryables:
+            self.bus.unserve(q)
+        self._queryables.clear()

@@ -171,11 +171,10 @@ async def test_ovr_without_a_model_file_says_there_is_nothing_to_reload() -> Non
 
 
 async def test_a_stopped_instance_refuses_requests(files) -> None:
-    """The bus keeps a queryable until it closes; a stopped (e.g. restarted) instance must not act."""
+    """A stopped (e.g. crashed and restarted) instance's queryables go with it: nobody answers."""
     comp = SequentialHMMGoalModel(SequentialHMMGoalModel.Config(model_path=files["a"]))
     async with loopback_bus() as bus:
         async with running(comp, bus, scene=SCENE):
             assert (await _ask(bus, reset_key("hmm")))["ok"] is True
         for key in (reset_key("hmm"), reload_key("hmm")):
-            reply = await _ask(bus, key)
-            assert "stopped" in str(reply["error"])
+            assert await bus.query(key, timeout=1.0) == []

@@ -122,3 +122,34 @@ def test_unknown_plugin_is_a_config_error() -> None:
 
     with pytest.raises(ConfigError, match=r"components\[0\] \('x'\)\.plugin: unknown plugin 'nope'"):
         parse_config({"components": [{"name": "x", "plugin": "nope"}]})
+
+
+async def test_a_restarted_components_queryable_answers_once() -> None:
+    from gazeserve import registry
+    from gazeserve.component import Component, Context
+
+    class Answering(Component):
+        starts = 0
+
+        async def run(self, ctx: Context) -> None:
+            Answering.starts += 1
+            me = Answering.starts
+
+            async def who(req: dict) -> dict:
+                return {"instance": me}
+
+            ctx.serve("who", who)
+            await ctx.sleep(0.1)
+            if me == 1:
+                raise RuntimeError("first instance crashes")
+            while True:
+                await ctx.sleep(1.0)
+
+    registry.register("test-answering", Answering)
+    async with loopback_bus() as bus:
+        ev = bus.subscribe(topics.event(), owner="t")
+        async with supervised(bus, [{"name": "answering", "plugin": "test-answering"}]):
+            await events_named(ev, "restarted")
+            await asyncio.sleep(0.2)
+            replies = await bus.query("who", timeout=2)
+    assert replies == [{"instance": 2}]  # the crashed instance's queryable went with it

@@ -226,7 +226,7 @@ class HMMGoalModelComponent(GoalModelComponent):
         async def reload(request: dict[str, Any]) -> dict[str, Any]:
             return await self.reload(ctx, request.get("path"))
 
-        self.serve(ctx, reload_key(self.config.model_name), reload)
+        ctx.serve(reload_key(self.config.model_name), reload)
 
     async def reload(self, ctx: Context, path: Any = None) -> dict[str, Any]:
         """Load ``path`` (default: the current model file) and swap it in if it serves the scene."""

@@ -26,7 +26,6 @@ import numpy as np
 from gazeserve.pipelines.goals.model_file import ModelFileError
 
 from gazeserve import topics
-from gazeserve.bus import QueryHandler
 from gazeserve.component import Component, ComponentConfig, Context
 from gazeserve.messages import GoalProbabilities, Scene
 
@@ -71,21 +70,7 @@ class GoalModelComponent(Component):
         async def reset(request: dict[str, Any]) -> dict[str, Any]:
             return self.reset(ctx)
 
-        self.serve(ctx, reset_key(self.config.model_name), reset)
-
-    def serve(self, ctx: Context, key: str, handler: QueryHandler) -> None:
-        """``ctx.serve`` for as long as this instance runs.
-
-        The bus keeps a queryable until it closes, so after a restart the old instance's would still
-        answer; it refuses instead of acting on a model nobody feeds.
-        """
-
-        async def guarded(request: dict[str, Any]) -> dict[str, Any]:
-            if not self._running:
-                raise RuntimeError(f"{self.config.model_name}: this instance has stopped (restarted or shut down)")
-            return await handler(request)
-
-        ctx.serve(key, guarded)
+        ctx.serve(reset_key(self.config.model_name), reset)
 
     def background(self, ctx: Context) -> list[Coroutine[Any, Any, None]]:
         """Extra loops to run beside the scene and evidence loops (default: none)."""
@@ -96,17 +81,14 @@ class GoalModelComponent(Component):
         self._online: Any = None
         self._scene_t: float | None = None
         self._set_goals(ctx, ctx.scene)
-        self._running = True
+        # Queryables live as long as ctx: the supervisor's ctx.close() undeclares them on every exit.
         self.serve_requests(ctx)
-        try:
-            async with asyncio.TaskGroup() as tg:
-                tg.create_task(self._scene_loop(ctx))
-                for topic in self.evidence_topics():
-                    tg.create_task(self._evidence_loop(ctx, topic))
-                for coro in self.background(ctx):
-                    tg.create_task(coro)
-        finally:
-            self._running = False
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(self._scene_loop(ctx))
+            for topic in self.evidence_topics():
+                tg.create_task(self._evidence_loop(ctx, topic))
+            for coro in self.background(ctx):
+                tg.create_task(coro)
 
     def active_goals(self) -> list[str]:
         """The current scene's active goal ids: the candidates."""
