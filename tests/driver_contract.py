@@ -12,13 +12,15 @@ import bisect
 import itertools
 from collections.abc import Callable, Iterable, Mapping
 
+from gazeserve.drivers.fakes.peer import FakePeer
+
 from gazeserve import topics
 from gazeserve.bus import Bus, Subscription
 from gazeserve.component import Component
 from gazeserve.messages import GazeSample, Health
 from gazeserve.testing import collect, running
 
-__all__ = ["HOST_TIME_TOLERANCE_S", "check_contract", "stream", "wait_health"]
+__all__ = ["HOST_TIME_TOLERANCE_S", "check_contract", "kill_and_restart", "stream", "wait_health"]
 
 HOST_TIME_TOLERANCE_S = 0.002
 
@@ -73,3 +75,23 @@ async def stream(
         got = await collect(sub, n, timeout=timeout)
         h = await wait_health(health, lambda h: h.metrics.get("samples", 0) >= min_health_samples)
     return got, h
+
+
+async def kill_and_restart(
+    driver: Component, fake: FakePeer, bus: Bus, n_after: int, *, pause_s: float = 0.0
+) -> tuple[Health, Health, list[GazeSample]]:
+    """Run ``driver`` (named ``eyes``), kill the fake once samples flow, restart it ``pause_s`` after
+    health says the link is lost; returns that health, the one saying ``reconnected`` and the next
+    ``n_after`` samples."""
+    sub = bus.subscribe(topics.gaze(driver.config.device), maxsize=4096)  # type: ignore[attr-defined]
+    health = bus.subscribe(topics.health("eyes"), maxsize=256)
+    async with running(driver, bus, "eyes"):
+        await collect(sub, 20)
+        await fake.stop()
+        lost = await wait_health(health, lambda h: h.status == "degraded" and "lost" in h.detail)
+        await asyncio.sleep(pause_s)  # the driver retries against a closed port meanwhile
+        await fake.start()
+        back = await wait_health(health, lambda h: h.status == "ok" and "reconnected" in h.detail)
+        sub.drain_nowait()
+        after = await collect(sub, n_after)
+    return lost, back, after

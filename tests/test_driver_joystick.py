@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import struct
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
@@ -25,7 +27,7 @@ from gazeserve.drivers.joystick import (
 
 from gazeserve import registry, topics
 from gazeserve.bus import Subscription
-from gazeserve.messages import OperatorInput
+from gazeserve.messages import Health, OperatorInput
 from gazeserve.testing import collect, loopback_bus, running
 
 pytestmark = pytest.mark.timeout(30)
@@ -35,6 +37,18 @@ def driver_for(fake: JoystickFake, **kw: object) -> Joystick:
     cfg = dict(reconnect_initial_s=0.02, reconnect_max_s=0.1, health_period_s=0.1, rate_hz=100.0)
     cfg.update(kw)
     return Joystick(JoystickConfig(path=str(fake.path), device="stick", **cfg))
+
+
+@contextlib.asynccontextmanager
+async def joystick_running(
+    fake: JoystickFake, **kw: object
+) -> AsyncIterator[tuple[Subscription[OperatorInput], Subscription[Health]]]:
+    """The driver (named ``js``) on a loopback bus reading ``fake``: its input and health topics."""
+    async with loopback_bus() as bus:
+        sub = bus.subscribe(topics.operator_input("stick"), maxsize=4096)
+        health = bus.subscribe(topics.health("js"), maxsize=1024)
+        async with running(driver_for(fake, **kw), bus, "js"):
+            yield sub, health
 
 
 async def next_matching(sub: Subscription[OperatorInput], pred, timeout: float = 5.0) -> OperatorInput:
@@ -98,53 +112,47 @@ def test_registers_as_a_driver_plugin() -> None:
 # --- against the fake ---------------------------------------------------------------------------
 async def test_moves_and_presses_are_published_at_once_and_repeated_while_held(tmp_path: Path) -> None:
     fake = JoystickFake(tmp_path, n_axes=2, n_buttons=3)
-    async with fake, loopback_bus() as bus:
-        sub = bus.subscribe(topics.operator_input("stick"), maxsize=4096)
-        health = bus.subscribe(topics.health("js"), maxsize=256)
-        async with running(driver_for(fake, deadband=0.1), bus, "js"):
-            h = await wait_health(health, lambda h: h.status == "ok")
-            assert "connected" in h.detail
-            first = await sub.recv()  # the INIT state: centred, nothing pressed
-            assert first.axes == [0.0, 0.0] and first.buttons == [False, False, False]
-            fake.move(0, 16384)
-            moved = await next_matching(sub, lambda m: m.axes[0] != 0.0)
-            assert moved.axes == [pytest.approx((16384 / 32767 - 0.1) / 0.9), 0.0]
-            fake.press(2)
-            pressed = await next_matching(sub, lambda m: m.buttons[2])
-            assert pressed.axes[0] == moved.axes[0]
-            # Held: the same state keeps coming without any new event.
-            repeats = await collect(sub, 5)
-            assert all(m.axes == pressed.axes and m.buttons == pressed.buttons for m in repeats)
-            assert all(b.t > a.t for a, b in zip([pressed, *repeats], repeats, strict=False))
-            fake.move(0, 0)
-            fake.press(2, False)
-            await next_matching(sub, lambda m: m.axes == [0.0, 0.0] and not any(m.buttons))
-            # Released: the repeats stop (10 ticks of 100 Hz later nothing more has come).
-            await asyncio.sleep(0.1)
-            assert sub.drain_nowait() == []
+    async with fake, joystick_running(fake, deadband=0.1) as (sub, health):
+        h = await wait_health(health, lambda h: h.status == "ok")
+        assert "connected" in h.detail
+        first = await sub.recv()  # the INIT state: centred, nothing pressed
+        assert first.axes == [0.0, 0.0] and first.buttons == [False, False, False]
+        fake.move(0, 16384)
+        moved = await next_matching(sub, lambda m: m.axes[0] != 0.0)
+        assert moved.axes == [pytest.approx((16384 / 32767 - 0.1) / 0.9), 0.0]
+        fake.press(2)
+        pressed = await next_matching(sub, lambda m: m.buttons[2])
+        assert pressed.axes[0] == moved.axes[0]
+        # Held: the same state keeps coming without any new event.
+        repeats = await collect(sub, 5)
+        assert all(m.axes == pressed.axes and m.buttons == pressed.buttons for m in repeats)
+        assert all(b.t > a.t for a, b in zip([pressed, *repeats], repeats, strict=False))
+        fake.move(0, 0)
+        fake.press(2, False)
+        await next_matching(sub, lambda m: m.axes == [0.0, 0.0] and not any(m.buttons))
+        # Released: the repeats stop (10 ticks of 100 Hz later nothing more has come).
+        await asyncio.sleep(0.1)
+        assert sub.drain_nowait() == []
     assert all(m.device == "stick" and m.t_device is not None for m in [first, moved, pressed])
 
 
 async def test_unplug_degrades_releases_and_replug_reconnects(tmp_path: Path) -> None:
     fake = JoystickFake(tmp_path, n_axes=2, n_buttons=2)
-    async with fake, loopback_bus() as bus:
-        sub = bus.subscribe(topics.operator_input("stick"), maxsize=4096)
-        health = bus.subscribe(topics.health("js"), maxsize=1024)
-        async with running(driver_for(fake), bus, "js"):
-            await wait_health(health, lambda h: h.status == "ok")
-            fake.move(1, -32767)
-            await next_matching(sub, lambda m: m.axes[1] == -1.0)
-            await fake.stop()
-            lost = await wait_health(health, lambda h: h.status == "degraded" and "lost" in h.detail)
-            released = await next_matching(sub, lambda m: not m.axes or m.axes[1] == 0.0)
-            assert not any(released.axes) and not any(released.buttons)
-            # Unplugged, the device file is gone: the driver keeps retrying with backoff.
-            still = await wait_health(health, lambda h: "cannot open" in h.detail)
-            assert still.status == "degraded"
-            fake.axes = [32767, 0]  # the stick was moved while unplugged
-            await fake.start()
-            back = await wait_health(health, lambda h: h.status == "ok" and "reconnected" in h.detail)
-            again = await next_matching(sub, lambda m: m.axes and m.axes[0] == 1.0)
+    async with fake, joystick_running(fake) as (sub, health):
+        await wait_health(health, lambda h: h.status == "ok")
+        fake.move(1, -32767)
+        await next_matching(sub, lambda m: m.axes[1] == -1.0)
+        await fake.stop()
+        lost = await wait_health(health, lambda h: h.status == "degraded" and "lost" in h.detail)
+        released = await next_matching(sub, lambda m: not m.axes or m.axes[1] == 0.0)
+        assert not any(released.axes) and not any(released.buttons)
+        # Unplugged, the device file is gone: the driver keeps retrying with backoff.
+        still = await wait_health(health, lambda h: "cannot open" in h.detail)
+        assert still.status == "degraded"
+        fake.axes = [32767, 0]  # the stick was moved while unplugged
+        await fake.start()
+        back = await wait_health(health, lambda h: h.status == "ok" and "reconnected" in h.detail)
+        again = await next_matching(sub, lambda m: m.axes and m.axes[0] == 1.0)
     assert "end of file" in lost.detail
     assert back.metrics["reconnects"] >= 1
     assert again.axes == [1.0, 0.0]
@@ -152,32 +160,26 @@ async def test_unplug_degrades_releases_and_replug_reconnects(tmp_path: Path) ->
 
 async def test_malformed_events_and_short_reads_are_counted_not_fatal(tmp_path: Path) -> None:
     fake = JoystickFake(tmp_path, n_axes=2, n_buttons=2)
-    async with fake, loopback_bus() as bus:
-        sub = bus.subscribe(topics.operator_input("stick"), maxsize=4096)
-        health = bus.subscribe(topics.health("js"), maxsize=1024)
-        async with running(driver_for(fake, max_axes=4), bus, "js"):
-            await wait_health(health, lambda h: h.status == "ok")
-            fake.write_raw(JsEvent(fake.now_ms(), 5, 0x04, 0).pack())  # unknown type
-            fake.write_raw(JsEvent(fake.now_ms(), 5, JS_EVENT_AXIS, 9).pack())  # axis beyond max_axes
-            h = await wait_health(health, lambda h: h.metrics.get("malformed", 0) >= 2)
-            assert h.metrics["short_reads"] == 0
-            fake.write_raw(b"\x01\x02\x03\x04\x05")  # 5 bytes: not a whole event
-            h = await wait_health(health, lambda h: h.metrics.get("short_reads", 0) >= 1)
-            fake.move(0, 32767)
-            m = await next_matching(sub, lambda m: m.axes[0] != 0.0)
+    async with fake, joystick_running(fake, max_axes=4) as (sub, health):
+        await wait_health(health, lambda h: h.status == "ok")
+        fake.write_raw(JsEvent(fake.now_ms(), 5, 0x04, 0).pack())  # unknown type
+        fake.write_raw(JsEvent(fake.now_ms(), 5, JS_EVENT_AXIS, 9).pack())  # axis beyond max_axes
+        h = await wait_health(health, lambda h: h.metrics.get("malformed", 0) >= 2)
+        assert h.metrics["short_reads"] == 0
+        fake.write_raw(b"\x01\x02\x03\x04\x05")  # 5 bytes: not a whole event
+        h = await wait_health(health, lambda h: h.metrics.get("short_reads", 0) >= 1)
+        fake.move(0, 32767)
+        m = await next_matching(sub, lambda m: m.axes[0] != 0.0)
     assert h.status == "ok" and h.metrics["malformed"] == 3
     assert m.axes == [1.0, 0.0]
 
 
 async def test_missing_device_degrades_until_it_appears(tmp_path: Path) -> None:
     fake = JoystickFake(tmp_path)
-    async with loopback_bus() as bus:
-        sub = bus.subscribe(topics.operator_input("stick"), maxsize=4096)
-        health = bus.subscribe(topics.health("js"), maxsize=1024)
-        async with running(driver_for(fake), bus, "js"):
-            h = await wait_health(health, lambda h: h.status == "degraded")
-            assert "cannot open" in h.detail and str(fake.path) in h.detail
-            async with fake:
-                await wait_health(health, lambda h: h.status == "ok")
-                m = await sub.recv()
+    async with joystick_running(fake) as (sub, health):
+        h = await wait_health(health, lambda h: h.status == "degraded")
+        assert "cannot open" in h.detail and str(fake.path) in h.detail
+        async with fake:
+            await wait_health(health, lambda h: h.status == "ok")
+            m = await sub.recv()
     assert m.axes == [0.0, 0.0] and m.buttons == [False] * 4

@@ -6,7 +6,7 @@ import asyncio
 from pathlib import Path
 
 import pytest
-from driver_contract import check_contract, stream, wait_health
+from driver_contract import check_contract, kill_and_restart, stream, wait_health
 from gazeserve.drivers.fakes.pupil_remote_fake import PupilDatum, PupilRemoteFake, datums_from_recording
 from gazeserve.drivers.pupil_core import FixationMerger, PupilCore, PupilCoreConfig
 
@@ -100,18 +100,9 @@ async def test_fixations_on_a_surface_get_plane_positions(neon_datums: list[Pupi
 
 async def test_fake_killed_and_restarted_driver_reconnects(neon_datums: list[PupilDatum]) -> None:
     fake = PupilRemoteFake(neon_datums)
+    cfg = dict(fixations=False, deadline_s=0.2, connect_timeout_s=0.3, reconnect_initial_s=0.05)
     async with fake, loopback_bus() as bus:
-        sub = bus.subscribe(topics.gaze("pupil"), maxsize=4096)
-        health = bus.subscribe(topics.health("eyes"), maxsize=256)
-        cfg = dict(fixations=False, deadline_s=0.2, connect_timeout_s=0.3, reconnect_initial_s=0.05)
-        async with running(driver_for(fake, **cfg), bus, "eyes"):
-            await collect(sub, 20)
-            await fake.stop()
-            lost = await wait_health(health, lambda h: h.status == "degraded" and "lost" in h.detail)
-            await fake.start()
-            back = await wait_health(health, lambda h: h.status == "ok" and "reconnected" in h.detail)
-            sub.drain_nowait()
-            after = await collect(sub, 100)
+        lost, back, after = await kill_and_restart(driver_for(fake, **cfg), fake, bus, 100)
     assert "did not answer" in lost.detail
     assert back.metrics["reconnects"] >= 1
     check_contract(after, fake.truth)

@@ -6,7 +6,7 @@ import asyncio
 from pathlib import Path
 
 import pytest
-from driver_contract import check_contract, stream, wait_health
+from driver_contract import check_contract, kill_and_restart, stream, wait_health
 from gazeserve.drivers.fakes.neon_fake import PAYLOAD_LENGTHS, NeonFake, NeonRecording, gaze_payload
 from gazeserve.drivers.pupil_neon import GAZE_BY_LENGTH, PupilNeon, PupilNeonConfig
 
@@ -83,19 +83,9 @@ async def test_neon_fixations_are_published(neon_rec: NeonRecording) -> None:
 
 async def test_fake_killed_and_restarted_driver_reconnects(neon_rec: NeonRecording) -> None:
     fake = NeonFake(neon_rec)
+    cfg = dict(eye_events=False, time_echo_measurements=10, reconnect_initial_s=0.05, connect_timeout_s=1.0)
     async with fake, loopback_bus() as bus:
-        sub = bus.subscribe(topics.gaze("neon"), maxsize=4096)
-        health = bus.subscribe(topics.health("eyes"), maxsize=256)
-        cfg = dict(eye_events=False, time_echo_measurements=10, reconnect_initial_s=0.05, connect_timeout_s=1.0)
-        async with running(driver_for(fake, **cfg), bus, "eyes"):
-            await collect(sub, 20)
-            await fake.stop()
-            lost = await wait_health(health, lambda h: h.status == "degraded" and "lost" in h.detail)
-            await asyncio.sleep(0.3)
-            await fake.start()
-            back = await wait_health(health, lambda h: h.status == "ok" and "reconnected" in h.detail)
-            sub.drain_nowait()
-            after = await collect(sub, 100)
+        lost, back, after = await kill_and_restart(driver_for(fake, **cfg), fake, bus, 100, pause_s=0.3)
     assert "reconnecting" in lost.detail
     assert back.metrics["reconnects"] >= 1
     check_neon(after, fake)

@@ -6,7 +6,7 @@ import asyncio
 from pathlib import Path
 
 import pytest
-from driver_contract import check_contract, stream, wait_health
+from driver_contract import check_contract, kill_and_restart, stream, wait_health
 from gazeserve.drivers.fakes.tobii_g3_fake import TobiiG3Fake, read_gazedata_lines
 from gazeserve.drivers.tobii_glasses3 import TobiiGlasses3, TobiiGlasses3Config, parse_gaze_body
 
@@ -96,17 +96,9 @@ async def test_silent_stream_trips_the_deadline(shared_data: Path) -> None:
 async def test_fake_killed_and_restarted_driver_reconnects(shared_data: Path) -> None:
     fake = TobiiG3Fake.from_recording(recording(shared_data))
     async with fake, loopback_bus() as bus:
-        sub = bus.subscribe(topics.gaze("tobii"), maxsize=4096)
-        health = bus.subscribe(topics.health("eyes"), maxsize=256)
-        async with running(driver_for(fake, reconnect_initial_s=0.05), bus, "eyes"):
-            await collect(sub, 20)
-            await fake.stop()
-            lost = await wait_health(health, lambda h: h.status == "degraded" and "lost" in h.detail)
-            await asyncio.sleep(0.3)  # the driver retries against a closed port meanwhile
-            await fake.start()
-            back = await wait_health(health, lambda h: h.status == "ok" and "reconnected" in h.detail)
-            sub.drain_nowait()
-            after = await collect(sub, 50)
+        lost, back, after = await kill_and_restart(
+            driver_for(fake, reconnect_initial_s=0.05), fake, bus, 50, pause_s=0.3
+        )
     assert "reconnecting" in lost.detail
     assert back.metrics["reconnects"] >= 1
     check_contract(after, fake.truth)
