@@ -7,16 +7,18 @@ import contextlib
 import math
 import socket
 from collections.abc import AsyncIterator, Callable
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 from gazeserve.drivers.marker_tracker import MarkerTracker, MarkerTrackerConfig
 from gazeserve.drivers.marker_vision import MarkerVisionConfig
-from gazeserve.drivers.sim_camera import FrameRenderer, SimCamera, SimCameraConfig, encode_part
+from gazeserve.drivers.sim_camera import FrameRenderer, SimCamera, SimCameraConfig, encode_part, stream_url
 
 from gazeserve import topics
 from gazeserve.bus import Bus, Subscription
+from gazeserve.config import load_config
 from gazeserve.messages import EndEffectorPose, RobotState
 from gazeserve.testing import free_port, loopback_bus, running
 
@@ -133,3 +135,15 @@ async def test_unknown_path_is_404_and_no_frames_render_without_clients() -> Non
     with socket.socket() as s:  # the port is released on stop
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         s.bind(("127.0.0.1", port))
+
+
+def test_sim_with_camera_rig_wires_the_camera_pose_into_the_loop() -> None:
+    rig = load_config(Path(__file__).resolve().parent.parent / "deploy" / "rigs" / "sim-with-camera.toml")
+    by_plugin = {c.plugin: c for c in rig.components if c.enabled}
+    cam = SimCameraConfig(**by_plugin["sim-camera"].config)
+    tracker = MarkerTrackerConfig(**by_plugin["marker-tracker"].config)
+    assert tracker.device == stream_url(cam)
+    assert tracker.vision.focal_px == cam.spec().focal_px  # the tracker's parallax model matches the camera
+    assert cam.robot == by_plugin["sim-scara"].config["robot"]
+    assert by_plugin["motion-controller"].config["pose_source"] == tracker.name
+    assert by_plugin["goal-queue"].config["pose_source"] == tracker.name
