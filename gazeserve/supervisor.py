@@ -154,7 +154,7 @@ class Supervisor:
             self.bus.declare_alive(rt.name)
             self._set(rt, "ok", "running")
             rt.started_at = time.monotonic()
-            inner = asyncio.create_task(rt.cls(rt.config).run(ctx), name=f"component:{rt.name}")
+            inner = asyncio.create_task(self._instance_run(rt, ctx), name=f"component:{rt.name}")
             rt.task = inner
             try:
                 await asyncio.wait({inner})
@@ -200,6 +200,12 @@ class Supervisor:
             await asyncio.sleep(backoff)
             rt.restarts += 1
             self.bus.emit_event(rt.name, "restarted", f"restart #{rt.restarts}", {"restarts": rt.restarts})
+
+    @staticmethod
+    async def _instance_run(rt: ComponentRuntime, ctx: Context) -> None:
+        # Constructed inside the task: a constructor that raises (a missing model file, a bad port)
+        # is that component's crash, restarted with backoff, never the supervisor's.
+        await rt.cls(rt.config).run(ctx)
 
     def _lose_liveliness(self, rt: ComponentRuntime, why: str) -> None:
         if rt.restart_requested is not None:

@@ -107,3 +107,17 @@ if __name__ == "__main__":
     from gazeserve.cli import main
 
     sys.exit(main(["run", "--no-view", *sys.argv[1:]]))
+
+
+class BadInit(Component):
+    """Raises in its constructor, like a component whose model file is missing."""
+
+    def __init__(self, config: ComponentConfig | None = None) -> None:
+        super().__init__(config)
+        raise FileNotFoundError("model.json: no such file")
+
+    async def run(self, ctx: Context) -> None:  # pragma: no cover - never reached
+        raise AssertionError("unreachable")
+
+
+registry.register("test-badinit", BadInit)

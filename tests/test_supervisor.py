@@ -153,3 +153,16 @@ async def test_a_restarted_components_queryable_answers_once() -> None:
             await asyncio.sleep(0.2)
             replies = await bus.query("who", timeout=2)
     assert replies == [{"instance": 2}]  # the crashed instance's queryable went with it
+
+
+async def test_a_constructor_that_raises_is_that_components_crash() -> None:
+    async with loopback_bus() as bus:
+        ev = bus.subscribe(topics.event(), owner="t")
+        gaze = bus.subscribe(topics.gaze("ticker"), owner="t")
+        comps = [{"name": "ticker", "plugin": "test-ticker"}, {"name": "bad", "plugin": "test-badinit"}]
+        async with supervised(bus, comps, crash_loop_limit=2, backoff_initial_s=0.01) as sup:
+            (failed,) = await events_named(ev, "failed")
+            assert failed.source == "bad" and "FileNotFoundError: model.json" in failed.detail
+            gaze.drain_nowait()
+            assert len(await collect(gaze, 3, timeout=2)) == 3  # the supervisor and the sibling live on
+            assert sup.runtimes["ticker"].status == "ok"

@@ -204,17 +204,25 @@ class HMMGoalModelComponent(GoalModelComponent):
     def __init__(self, config: HMMGoalModelConfig | None = None) -> None:
         super().__init__(config)
         self.model_path: str | None = self.config.model_path
-        # Load at construction so a bad path or file fails the rig at start, naming the file.
-        if self.model_path is None:
-            self.estimator = self.default_estimator()
-        else:
-            self.estimator = self.Estimator.load(self.model_path, prior=self.config.prior)
+        # Load at construction so a bad path or file fails the component at start, naming the file.
+        # A default estimator may need training: that happens in run(), off the event loop.
+        self.estimator: HMMGoalEstimator | None = (
+            None if self.model_path is None else self.Estimator.load(self.model_path, prior=self.config.prior)
+        )
+
+    async def run(self, ctx: Context) -> None:
+        if self.estimator is None:
+            with ctx.idle():
+                self.estimator = await asyncio.to_thread(self.default_estimator)
+        await super().run(ctx)
 
     def default_estimator(self) -> HMMGoalEstimator:
         """The estimator used without a model file."""
         raise ValueError(f"{type(self).__name__} needs a model_path (a file written by 'gazeserve train')")
 
     def make_online(self, goals: Sequence[str]) -> HMMBankOnline:
+        if self.estimator is None:
+            raise RuntimeError(f"{type(self).__name__}: no model yet (run() trains or loads it)")
         return self.estimator.online(goals)
 
     def evidence_topics(self) -> list[topics.Topic[Any]]:
