@@ -77,18 +77,24 @@ def run_cli(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess[st
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
 
 
-async def test_cli_replays_onto_a_bus_it_connects_to(shared_data: Path) -> None:
+async def cli_onto_bus(device: str, n: int, *args: str) -> tuple[list[GazeSample], subprocess.CompletedProcess[str]]:
+    """Run ``gazeserve replay *args`` onto a loopback bus (rig ``lab``); the first ``n`` samples on
+    ``gaze/<device>`` and the finished process."""
     port = free_port()
     async with loopback_bus(rig="lab", port=port) as bus:
-        sub = bus.subscribe(topics.gaze("cli"), maxsize=8192)
+        sub = bus.subscribe(topics.gaze(device), maxsize=8192)
         proc = asyncio.create_task(
-            asyncio.to_thread(
-                run_cli, str(tobii(shared_data)), "--device", "cli", "--rig", "lab", "--speed", "5",
-                "--duration", "2", "--connect", f"tcp/127.0.0.1:{port}",
-            )
-        )  # fmt: skip
-        got = await collect(sub, 100, timeout=20)
+            asyncio.to_thread(run_cli, *args, "--rig", "lab", "--connect", f"tcp/127.0.0.1:{port}")
+        )
+        got = await collect(sub, n, timeout=20)
         res = await proc
+    return got, res
+
+
+async def test_cli_replays_onto_a_bus_it_connects_to(shared_data: Path) -> None:
+    got, res = await cli_onto_bus(
+        "cli", 100, str(tobii(shared_data)), "--device", "cli", "--speed", "5", "--duration", "2"
+    )
     assert res.returncode == 0, res.stderr
     assert all(isinstance(s, GazeSample) and s.device == "cli" for s in got)
     assert all(b.t_device > a.t_device for a, b in itertools.pairwise(got))
@@ -100,17 +106,7 @@ def test_cli_rejects_a_missing_recording(tmp_path: Path) -> None:
 
 
 async def test_cli_through_the_tobii_fake_and_driver(shared_data: Path) -> None:
-    port = free_port()
-    async with loopback_bus(rig="lab", port=port) as bus:
-        sub = bus.subscribe(topics.gaze("tobii"), maxsize=8192)
-        proc = asyncio.create_task(
-            asyncio.to_thread(
-                run_cli, str(tobii(shared_data)), "--through-fake", "tobii", "--rig", "lab",
-                "--duration", "2", "--connect", f"tcp/127.0.0.1:{port}",
-            )
-        )  # fmt: skip
-        got = await collect(sub, 120, timeout=20)
-        res = await proc
+    got, res = await cli_onto_bus("tobii", 120, str(tobii(shared_data)), "--through-fake", "tobii", "--duration", "2")
     assert res.returncode == 0, res.stderr
     assert "through the tobii fake" in res.stderr
     t_dev = [s.t_device for s in got]
