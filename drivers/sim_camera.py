@@ -29,6 +29,7 @@ import socket
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -69,6 +70,11 @@ class SimCameraConfig(ComponentConfig):
     marker_radius_mm: float = Field(default=9.0, gt=0)
     noise_sigma: float = Field(default=3.0, ge=0)
     jpeg_quality: int = Field(default=85, ge=10, le=100)
+    #: ``cached``: backgrounds drawn once, only the marker per frame (cheap); ``exact``: every frame
+    #: drawn in full by :class:`SyntheticCamera` (fresh noise everywhere, ~5x the CPU).
+    render: Literal["cached", "exact"] = "cached"
+    #: ``cached``: this many pre-drawn backgrounds, cycled (different noise and specks each).
+    background_frames: int = Field(default=8, ge=1, le=64)
     seed: int = 0
     #: A client whose socket stays full this long is dropped, s.
     client_timeout_s: float = Field(default=2.0, gt=0)
@@ -117,17 +123,57 @@ class _Frame:
 
 
 class FrameRenderer:
-    """Renders and JPEG-encodes one frame (blocking, a few ms): call it from a worker thread."""
+    """Renders and JPEG-encodes one frame (blocking): call it from a worker thread.
+
+    ``exact`` draws every frame with :meth:`SyntheticCamera.frame` (~3 ms at 320×240, most of it the
+    full-frame noise). ``cached`` draws ``background_frames`` marker-less frames (plane, tags,
+    specks, noise) with it once, and per frame only puts the disc on the next background the same
+    way :class:`SyntheticCamera` does (its rim projected at the marker height, anti-aliased) and
+    adds fresh noise inside the disc's box: the same pixels for the tracker at a fraction of the
+    cost (the background noise repeats every ``background_frames`` frames).
+    """
 
     def __init__(self, cfg: SimCameraConfig) -> None:
         self.cfg = cfg
         self.camera = SyntheticCamera(cfg.spec(), seed=cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed + 1)
         self._params = [int(cv2.IMWRITE_JPEG_QUALITY), cfg.jpeg_quality]
+        self._backgrounds: list[np.ndarray] = []
+        if cfg.render == "cached":
+            self._backgrounds = [self.camera.frame(0.0, 0.0, marker=False) for _ in range(cfg.background_frames)]
+        self._next = 0
+        angles = np.linspace(0.0, 2.0 * np.pi, 48, endpoint=False)
+        self._rim = np.column_stack([np.cos(angles), np.sin(angles)]) * self.camera.spec.marker_radius_mm
+
+    def image(self, x_mm: float, y_mm: float, marker: bool) -> np.ndarray:
+        """The BGR frame with the marker's top above plane point (x, y) mm, or without it."""
+        if not self._backgrounds:
+            return self.camera.frame(x_mm, y_mm, marker=marker)
+        img = self._backgrounds[self._next].copy()
+        self._next = (self._next + 1) % len(self._backgrounds)
+        if not marker:
+            return img
+        s = self.camera.spec
+        rim = np.array([self.camera.project(x_mm + dx, y_mm + dy, s.marker_height_mm) for dx, dy in self._rim])
+        pts = np.round(rim * 16).astype(np.int32)  # 4 bits of sub-pixel precision, as SyntheticCamera
+        x0, y0 = np.floor(rim.min(axis=0)).astype(int) - 1
+        x1, y1 = np.ceil(rim.max(axis=0)).astype(int) + 2
+        x0, y0 = max(x0, 0), max(y0, 0)
+        x1, y1 = min(x1, s.width), min(y1, s.height)
+        if x1 <= x0 or y1 <= y0:
+            return img  # the marker is out of the picture
+        # Draw on the noise-free colour, then noise only in the disc's box (the rest has its own).
+        roi = img[y0:y1, x0:x1]
+        mask = np.zeros(roi.shape[:2], np.uint8)
+        cv2.fillPoly(mask, [pts - np.array([x0 * 16, y0 * 16])], 255, lineType=cv2.LINE_AA, shift=4)
+        alpha = (mask.astype(np.float32) / 255.0)[:, :, None]
+        disc = np.asarray(s.marker_bgr, np.float32) + self.rng.normal(0.0, s.noise_sigma, roi.shape).astype(np.float32)
+        roi[:] = np.clip(roi * (1.0 - alpha) + disc * alpha, 0, 255).astype(np.uint8)
+        return img
 
     def render(self, x_mm: float, y_mm: float, marker: bool) -> bytes:
-        """A JPEG of the scene with the marker's top above plane point (x, y) mm, or without it."""
-        img: np.ndarray = self.camera.frame(x_mm, y_mm, marker=marker)
-        ok, buf = cv2.imencode(".jpg", img, self._params)
+        """A JPEG of :meth:`image`."""
+        ok, buf = cv2.imencode(".jpg", self.image(x_mm, y_mm, marker), self._params)
         if not ok:
             raise RuntimeError("JPEG encoding failed")
         return buf.tobytes()

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 from gazeserve.drivers.marker_tracker import MarkerTracker, MarkerTrackerConfig
-from gazeserve.drivers.marker_vision import MarkerVisionConfig
+from gazeserve.drivers.marker_vision import MarkerVisionConfig, find_colour_marker
 from gazeserve.drivers.sim_camera import FrameRenderer, SimCamera, SimCameraConfig, encode_part, stream_url
 
 from gazeserve import topics
@@ -46,6 +46,22 @@ def test_rendered_jpeg_shows_the_marker_only_when_asked() -> None:
 
     assert green_px(r.render(0.0, 180.0, True)) > 40
     assert green_px(r.render(0.0, 180.0, False)) < 20  # the distractor specks only
+
+
+def test_cached_rendering_puts_the_marker_where_the_exact_rendering_does() -> None:
+    cfg = MarkerVisionConfig()
+    exact = FrameRenderer(SimCameraConfig(render="exact"))
+    cached = FrameRenderer(SimCameraConfig(render="cached", background_frames=2))
+    for x, y in [(-200.0, 40.0), (0.0, 180.0), (200.0, 330.0), (37.3, 121.9)]:
+        a = find_colour_marker(exact.image(x, y, True), cfg.hsv_low, cfg.hsv_high, cfg.min_area_px, cfg.max_area_px)
+        b = find_colour_marker(cached.image(x, y, True), cfg.hsv_low, cfg.hsv_high, cfg.min_area_px, cfg.max_area_px)
+        assert a is not None and b is not None
+        assert math.dist((a.x_px, a.y_px), (b.x_px, b.y_px)) < 0.2
+        assert abs(a.area_px - b.area_px) <= 3
+    # Successive cached frames differ (their noise does), and a marker off the picture is no error.
+    assert not np.array_equal(cached.image(0.0, 180.0, False), cached.image(0.0, 180.0, False))
+    off = cached.image(5000.0, 5000.0, True)
+    assert find_colour_marker(off, cfg.hsv_low, cfg.hsv_high, cfg.min_area_px, cfg.max_area_px) is None
 
 
 async def _arm(bus: Bus, pos: list[float]) -> None:
