@@ -230,7 +230,7 @@ class Joystick(LinkDriver):
                 await readable.wait()
             readable.clear()
             try:
-                data = os.read(fd, READ_EVENTS * JS_EVENT.size)
+                data = self._read_bytes(fd)
             except BlockingIOError:
                 continue
             except OSError as e:
@@ -239,6 +239,7 @@ class Joystick(LinkDriver):
                 raise LinkLost(f"reading {path} failed: {e.strerror or e}") from None
             if not data:
                 raise LinkLost(f"{path} closed (end of file)")
+            now = time.monotonic()
             events, left = parse_events(data)
             if left:
                 self.short_reads += 1
@@ -255,9 +256,15 @@ class Joystick(LinkDriver):
                 except MalformedEvent as e:
                     state.on_malformed(str(e))
                     continue
-                state.on_sample(ev.time_ms / 1000.0)
+                # Rate on the host clock: the kernel's 32-bit ms time wraps (every 49.7 days).
+                state.on_sample(now)
             if changed:
                 self._publish(ctx)
+
+    @staticmethod
+    def _read_bytes(fd: int) -> bytes:
+        """One read of the device: whole events (the kernel never splits one)."""
+        return os.read(fd, READ_EVENTS * JS_EVENT.size)
 
     async def _repeat(self, ctx: Context) -> None:
         """While held, re-publish at ``rate_hz``; keep the link's deadline fed while the device is open."""

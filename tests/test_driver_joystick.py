@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
+import os
 import struct
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -156,6 +158,33 @@ async def test_unplug_degrades_releases_and_replug_reconnects(tmp_path: Path) ->
     assert "end of file" in lost.detail
     assert back.metrics["reconnects"] >= 1
     assert again.axes == [1.0, 0.0]
+
+
+class UnpluggableJoystick(Joystick):
+    """The driver whose reads fail with ENODEV once ``unplug`` is set, as a real jsN's do."""
+
+    unplug = False
+
+    def _read_bytes(self, fd: int) -> bytes:
+        if self.unplug:
+            raise OSError(errno.ENODEV, os.strerror(errno.ENODEV))
+        return super()._read_bytes(fd)
+
+
+async def test_enodev_is_an_unplug(tmp_path: Path) -> None:
+    fake = JoystickFake(tmp_path)
+    driver = UnpluggableJoystick(driver_for(fake).config)
+    async with fake, loopback_bus() as bus:
+        health = bus.subscribe(topics.health("js"), maxsize=1024)
+        async with running(driver, bus, "js"):
+            await wait_health(health, lambda h: h.status == "ok")
+            driver.unplug = True
+            fake.press(0)  # the next read fails
+            lost = await wait_health(health, lambda h: h.status == "degraded" and "lost" in h.detail)
+            driver.unplug = False
+            back = await wait_health(health, lambda h: h.status == "ok" and "reconnected" in h.detail)
+    assert "ENODEV" in lost.detail
+    assert back.metrics["reconnects"] >= 1
 
 
 async def test_malformed_events_and_short_reads_are_counted_not_fatal(tmp_path: Path) -> None:
