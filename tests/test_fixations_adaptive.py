@@ -12,6 +12,7 @@ from gazeserve.pipelines.fixations.base import FixationEvent
 from gazeserve.pipelines.fixations.batch import detect, to_visual_deg
 from gazeserve.pipelines.fixations.component import FixationDetector
 from gazeserve.pipelines.fixations.geometry import DEFAULT_GEOMETRY
+from gazeserve.pipelines.fixations.idt import IDTDetector, IDTParams
 from gazeserve.pipelines.fixations.ivt import IVTDetector, IVTParams
 
 from gazeserve import topics
@@ -41,7 +42,7 @@ def noisy_trace(seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, list
     return np.arange(len(xs)) / RATE, x, y, fixes
 
 
-def stream(det: IVTDetector, t: np.ndarray, x: np.ndarray, y: np.ndarray) -> list[FixationEvent]:
+def stream(det: IVTDetector | IDTDetector, t: np.ndarray, x: np.ndarray, y: np.ndarray) -> list[FixationEvent]:
     out: list[FixationEvent] = []
     for i in range(len(t)):
         out += det.update(float(t[i]), float(x[i]), float(y[i]))
@@ -169,3 +170,19 @@ def test_component_defaults_on_neon_scene_pixels(shared_data: Path) -> None:
     assert matched / len(neon) >= 0.85
     msg = comp._to_message(ours[0], "neon", "scene_px", 0.0, "ivt")
     assert msg.space == "scene_px" and 0.0 < msg.x < 1600.0 and 0.0 < msg.y < 1200.0
+
+
+def test_idt_threshold_follows_position_noise() -> None:
+    t, x, y, fixes = noisy_trace(seed=7)
+    assert closed(stream(IDTDetector(IDTParams(adaptive=False)), t, x, y)) == []
+    det = IDTDetector()
+    fx = closed(stream(det, t, x, y))
+    assert det.noise_sigma == pytest.approx(SIGMA_POS, rel=0.25)
+    assert det._thr == pytest.approx(15.0 * det.noise_sigma)
+    assert len(fx) >= 4
+    for f in fx:
+        assert any(a - 2 <= f.start_t * RATE and f.end_t * RATE <= b + 2 for a, b in fixes)  # never across a saccade
+    b = IDTDetector().run_arrays(t, x, y)
+    assert [(e.kind, e.start_t, e.end_t) for e in b] == [
+        (e.kind, e.start_t, e.end_t) for e in stream(IDTDetector(), t, x, y)
+    ]

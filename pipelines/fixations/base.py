@@ -196,16 +196,18 @@ class AngularDispersion:
         self._memo: tuple[float, float, list[float]] | None = None  # (x, y, projections) of value_with
 
     def _basis(self, d: tuple[float, float, float]) -> None:
-        dv = np.array(d)
-        helper = np.array([0.0, 1.0, 0.0]) if abs(dv[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
-        e1 = np.cross(helper, dv)
-        e1 /= np.linalg.norm(e1)
-        e2 = np.cross(dv, e1)
+        # e1 = helper × d normalised, e2 = d × e1: an orthonormal basis of the tangent plane at d
+        d0, d1, d2 = d
+        h0, h1, h2 = (0.0, 1.0, 0.0) if abs(d1) < 0.9 else (1.0, 0.0, 0.0)
+        a0, a1, a2 = h1 * d2 - h2 * d1, h2 * d0 - h0 * d2, h0 * d1 - h1 * d0
+        n = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        a0, a1, a2 = a0 / n, a1 / n, a2 / n
+        b0, b1, b2 = d1 * a2 - d2 * a1, d2 * a0 - d0 * a2, d0 * a1 - d1 * a0
         self._axes = []
         for j in range(self.k):
-            a = math.pi * j / self.k
-            ax = math.cos(a) * e1 + math.sin(a) * e2
-            self._axes.append((float(ax[0]), float(ax[1]), float(ax[2])))
+            ang = math.pi * j / self.k
+            c, sn = math.cos(ang), math.sin(ang)
+            self._axes.append((c * a0 + sn * b0, c * a1 + sn * b1, c * a2 + sn * b2))
 
     def _project(self, x: float, y: float) -> list[float]:
         m = self._memo

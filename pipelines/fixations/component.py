@@ -248,8 +248,8 @@ class FixationDetector(Component):
             fresh._refresh()
         if fresh.dt is not None:
             fresh._start()
-            if isinstance(det, IVTDetector) and isinstance(fresh, IVTDetector):
-                fresh.inherit_noise(det)
+            if isinstance(fresh, IVTDetector | IDTDetector) and type(det) is type(fresh):
+                fresh.inherit_noise(det)  # type: ignore[arg-type]
         return fresh
 
     def _publish(self, ctx: Context, events: list[tuple[str, str, FixationEvent]]) -> None:

@@ -11,6 +11,17 @@ deques of the extremes). While the window is shorter than the minimum, a sample 
 threshold slides it (oldest samples dropped, as in Salvucci's moving window); once it is a fixation,
 such a sample closes it and starts the next window. No lag: a fixation closes on the first sample
 that leaves it. Missing samples follow the gap rule of :mod:`.quality`.
+
+**Adaptive threshold** (on by default), the dispersion counterpart of I-VT's: the position noise
+σ̂ (per axis) comes from the median distance between consecutive valid (smoothed) samples over the
+last ``noise_window_s`` (2 s), refreshed every ``noise_every_s`` (0.25 s) — a consecutive
+difference of isotropic noise has per-axis σ√2, so ``σ̂ = median / (√2·√(2 ln 2))`` (see
+:mod:`.noise`). **The effective threshold is max(threshold, noise_factor·σ̂)**, ``noise_factor``
+15: white noise alone spreads a 20–100-sample window over 7–10 σ (Salvucci's sum of two ranges),
+and head-worn noise is coloured (slow drift on top of the sample-to-sample jitter), so a fixation
+needs about twice that. On EyeLink data (σ̂ ≈ 0.003–0.006° after smoothing) the 0.6° floor holds;
+on Neon's 200 Hz scene-camera gaze (σ̂ ≈ 0.23°) the threshold rises to about 3.4°. It applies when
+σ̂ and the threshold share units (Salvucci's form, or the angular form in ``visual_deg``).
 """
 
 from __future__ import annotations
@@ -24,16 +35,20 @@ from gazeserve.pipelines.fixations.base import (
     RunningFixation,
     StreamingDetector,
 )
+from gazeserve.pipelines.fixations.noise import RAYLEIGH_MEDIAN, AdaptiveParams, NoiseLevel
 from gazeserve.pipelines.fixations.velocity import StreamingSmoother, batch_smooth, window_samples
 from pydantic import Field
 
 __all__ = ["IDTDetector", "IDTParams"]
 
 
-class IDTParams(DetectorParams):
+class IDTParams(DetectorParams, AdaptiveParams):
     """I-DT settings: ``threshold`` in space units (salvucci) or degrees (angular)."""
 
-    threshold: float = Field(default=0.6, gt=0, description="largest dispersion of a fixation")
+    threshold: float = Field(
+        default=0.6, gt=0, description="largest dispersion of a fixation (a floor when ``adaptive``, module doc)"
+    )
+    noise_factor: float = Field(default=15.0, gt=0, description="effective threshold ≥ noise_factor·σ̂")
     smoothing_ms: float = Field(
         default=15.0,
         ge=0,
@@ -54,6 +69,20 @@ class IDTDetector(StreamingDetector):
         self._in_gap = False
         self._smooth: StreamingSmoother | None = None
         self._ring: list[tuple[float, bool, float, float | None, float | None]] = []
+        self.noise: NoiseLevel | None = None  # σ̂ of the positions (space units), once the rate is known
+        self._last_ok = False  # the previous segmented sample was valid; it was at (_lx, _ly)
+        self._lx = self._ly = 0.0
+
+    @property
+    def noise_sigma(self) -> float | None:
+        """The latest σ̂ (space units), None before the first estimate."""
+        return self.noise.sigma if self.noise else None
+
+    def inherit_noise(self, prev: IDTDetector) -> None:
+        """Start from ``prev``'s noise window (same rate), e.g. a fresh detector after a stream pause."""
+        if self.noise is not None and prev.noise is not None:
+            self.noise.inherit(prev.noise)
+            self._thr = prev._thr
 
     def _smoothing_window(self) -> int:
         if self.params.smoothing_ms <= 0.0:
@@ -66,6 +95,8 @@ class IDTDetector(StreamingDetector):
         if n:
             self._smooth = StreamingSmoother(n, self.dt or 0.001)
             self._ring = [(0.0, False, 0.0, None, None)] * n
+        if self.params.dispersion == "salvucci" or self.space == "visual_deg":
+            self.noise = self.params.noise_level(self.dt or 0.001, math.sqrt(2.0) * RAYLEIGH_MEDIAN)
 
     def _ingest(
         self, t: float, x: float, y: float, valid: bool, conf: float, px: float | None, py: float | None
@@ -85,6 +116,7 @@ class IDTDetector(StreamingDetector):
 
     def _run_batch(self, cols: Columns) -> list[FixationEvent]:
         """Batch: positions smoothed at once (same numbers as streaming), then the same segmentation."""
+        self._start()  # the noise estimator (the streaming smoother it makes goes unused)
         n = self._smoothing_window()
         if n:
             cols.x, cols.y = batch_smooth(cols.t, cols.x, cols.y, cols.valid, n, self.dt or 0.001)
@@ -99,6 +131,13 @@ class IDTDetector(StreamingDetector):
         """One (smoothed) sample through the dispersion window."""
         out: list[FixationEvent] = []
         cur = self._cur
+        nz = self.noise
+        if nz is not None:
+            if valid and self._last_ok and nz.push(math.hypot(x - self._lx, y - self._ly)):
+                self._thr = max(self.params.threshold, self.params.noise_factor * nz.sigma)  # type: ignore[operator]
+            self._last_ok = valid
+            self._lx = x
+            self._ly = y
         if not valid:
             if cur is not None:
                 if self._max_gap_s <= 0.0 or t - cur.end_t > self._max_gap_s:

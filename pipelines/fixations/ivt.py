@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from gazeserve.pipelines.fixations.base import (
     Columns,
     DetectorParams,
@@ -46,6 +45,7 @@ from gazeserve.pipelines.fixations.base import (
     RunningFixation,
     StreamingDetector,
 )
+from gazeserve.pipelines.fixations.noise import RAYLEIGH_MEDIAN, AdaptiveParams, NoiseLevel
 from gazeserve.pipelines.fixations.velocity import StreamingVelocity, batch_velocity, window_samples
 from pydantic import Field
 
@@ -65,16 +65,13 @@ class VelocityParams(DetectorParams):
     pso_threshold: float = Field(default=12.0, gt=0, description="faster than this in the PSO window restarts")
 
 
-class IVTParams(VelocityParams):
+class IVTParams(VelocityParams, AdaptiveParams):
     """I-VT settings; ``threshold`` in space units/s (°/s for visual_deg)."""
 
     threshold: float = Field(
         default=30.0, gt=0, description="slow below this velocity (a floor when ``adaptive``, see module docstring)"
     )
-    adaptive: bool = Field(default=True, description="raise the thresholds to noise_factor × the noise σ̂ when higher")
     noise_factor: float = Field(default=5.0, gt=0, description="λ: effective threshold ≥ λ·σ̂ (Engbert & Kliegl)")
-    noise_window_s: float = Field(default=2.0, gt=0, description="σ̂ from the median speed of this last stretch")
-    noise_every_s: float = Field(default=0.25, gt=0, description="refresh σ̂ this often (in stream time)")
 
 
 class VelocityDetector(StreamingDetector):
@@ -241,10 +238,6 @@ class VelocityDetector(StreamingDetector):
         self._sac_peak = peak
 
 
-#: median of a Rayleigh distribution of unit scale: median speed = σ·√(2 ln 2) for isotropic noise
-RAYLEIGH_MEDIAN = math.sqrt(2.0 * math.log(2.0))
-
-
 class IVTDetector(VelocityDetector):
     """I-VT: slow below a velocity threshold, fixed or raised to the measured noise (module docstring)."""
 
@@ -254,43 +247,33 @@ class IVTDetector(VelocityDetector):
     def __init__(self, params: IVTParams | None = None, space: str = "visual_deg") -> None:
         super().__init__(params or IVTParams(), space)
         self._thr = self.params.threshold
-        self._noise: list[float] = []
-        self._n_obs = 0
-        self._every = 0
-        self.noise_sigma: float | None = None  # latest σ̂ (space units/s), None before the first estimate
+        self.noise: NoiseLevel | None = None  # σ̂ of the speed (space units/s), once the rate is known
         self.scale = 1.0  # effective thresholds / configured ones
+
+    @property
+    def noise_sigma(self) -> float | None:
+        """The latest σ̂ (space units/s), None before the first estimate."""
+        return self.noise.sigma if self.noise else None
 
     def _start(self) -> None:
         super()._start()
-        p = self.params
-        if p.adaptive:
-            rate = 1.0 / (self.dt or 0.001)
-            self._noise = [0.0] * max(8, round(p.noise_window_s * rate))
-            self._every = max(1, round(p.noise_every_s * rate))
+        self.noise = self.params.noise_level(self.dt or 0.001, RAYLEIGH_MEDIAN)
 
     def observe_velocity(self, v: float) -> None:
-        if not self._every:
-            return
-        buf = self._noise
-        buf[self._n_obs % len(buf)] = v
-        self._n_obs += 1
-        if self._n_obs % self._every == 0:
+        if self.noise is not None and self.noise.push(v):
             self._retune()
 
     def inherit_noise(self, prev: IVTDetector) -> None:
         """Start from ``prev``'s noise window (same rate), e.g. a fresh detector after a stream pause."""
-        if self._every and len(prev._noise) == len(self._noise):
-            self._noise = list(prev._noise)
-            self._n_obs = prev._n_obs
-            if prev.noise_sigma is not None:
+        if self.noise is not None and prev.noise is not None:
+            self.noise.inherit(prev.noise)
+            if self.noise.sigma is not None:
                 self._retune()
 
     def _retune(self) -> None:
-        """New σ̂ from the window's median speed; thresholds = configured × max(1, λ·σ̂ / threshold)."""
+        """Thresholds = configured × max(1, λ·σ̂ / threshold)."""
         p = self.params
-        n = min(self._n_obs, len(self._noise))
-        self.noise_sigma = float(np.median(self._noise[:n] if n < len(self._noise) else self._noise)) / RAYLEIGH_MEDIAN
-        self.scale = max(1.0, p.noise_factor * self.noise_sigma / p.threshold)
+        self.scale = max(1.0, p.noise_factor * self.noise_sigma / p.threshold)  # type: ignore[operator]
         self._thr = p.threshold * self.scale
         self._sac_thr = p.saccade_peak * self.scale
         self._pso_thr = p.pso_threshold * self.scale
