@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import struct
 import subprocess
 import sys
@@ -84,6 +85,23 @@ def send_raw(session: Any, n: int, rate: float) -> None:
             _pace(i, t0, rate)
         struct.pack_into("<d", buf, 0, time.monotonic())
         pub.put(bytes(buf))
+    pub.undeclare()
+
+
+def send_valid(session: Any, n: int, rate: float) -> None:
+    """Raw puts of one pre-encoded, valid gazeserve message: the receiver's capacity, not the sender's."""
+    import zenoh
+
+    from gazeserve.wire import encode
+
+    pub = session.declare_publisher(KEY, congestion_control=zenoh.CongestionControl.BLOCK)
+    payload = encode(_sample(time.monotonic()))
+    every = _every(rate)
+    t0 = time.monotonic()
+    for i in range(n):
+        if i % every == 0:
+            _pace(i, t0, rate)
+        pub.put(payload)
     pub.undeclare()
 
 
@@ -229,7 +247,8 @@ def measure(
                 sender = Bus(bus.session, "bench")
                 await asyncio.to_thread(send_gazeserve_sync, sender, n, rate)
             else:
-                proc = _child(["gazeserve", str(port), str(n), str(rate)])
+                sender_kind = "valid" if layer == "gazeserve-rx" else "gazeserve"
+                proc = _child([sender_kind, str(port), str(n), str(rate)])
                 await asyncio.to_thread(proc.wait, timeout + 10)
             got = await recv
             return got, lat, got / max(span[-1] - span[0], 1e-9) if len(span) > 1 else 0.0
@@ -242,14 +261,14 @@ def measure(
 def _child_main(argv: list[str]) -> int:
     layer, port, n, rate = argv[0], int(argv[1]), int(argv[2]), float(argv[3])
     time.sleep(0.3)  # let the link come up before the first put
-    if layer == "raw":
+    if layer in ("raw", "valid"):
         import zenoh
 
         from gazeserve.zenoh_config import build_zenoh_config
 
         s = zenoh.open(build_zenoh_config(_settings(port, False)))
         time.sleep(0.3)
-        send_raw(s, n, rate)
+        (send_raw if layer == "raw" else send_valid)(s, n, rate)
         time.sleep(0.2)
         s.close()
         return 0
@@ -283,9 +302,13 @@ def main(args: argparse.Namespace) -> int:
 
     rows: list[dict[str, Any]] = []
     setups = [("raw", "-"), ("raw-fifo", "-")] + [("gazeserve", lp) for lp in available_loops()]
+    rx_only = [("gazeserve-rx", lp) for lp in available_loops()]
     for where in ("in-process", "two-process"):
-        for layer, loop in setups:
-            got, lat, _ = measure(layer, where, args.latency_count, args.latency_rate, timeout=5.0, loop=loop)
+        for layer, loop in setups + (rx_only if where == "two-process" else []):
+            if layer == "gazeserve-rx":  # a fixed pre-encoded t: throughput only
+                got, lat = args.latency_count, []
+            else:
+                got, lat, _ = measure(layer, where, args.latency_count, args.latency_rate, timeout=5.0, loop=loop)
             a = np.asarray(lat[50:]) * 1e6  # skip the link's warm-up
             row: dict[str, Any] = {
                 "layer": layer,
@@ -312,14 +335,20 @@ def main(args: argparse.Namespace) -> int:
             rows.append(row)
     size = len(_raw_payload())
     print(f"\ngazeserve bench bus — {size}-byte messages, loopback\n")
-    print(f"{'layer':<10} {'loop':<8} {'where':<12} {'p50 µs':>8} {'p99 µs':>8} {'p50/raw':>8} {'loss-free msg/s':>16}")
+
+    def fmt(v: float, spec: str) -> str:
+        return format(v, spec) if math.isfinite(v) else "—".rjust(int(spec.split(".")[0].lstrip(">")))
+
+    print(f"{'layer':<13} {'loop':<8} {'where':<12} {'p50 µs':>8} {'p99 µs':>8} {'p50/raw':>8} {'loss-free msg/s':>16}")
     for r in rows:
         raw = next(x for x in rows if x["layer"] == "raw" and x["where"] == r["where"])
         r["p50_vs_raw"] = r["p50_us"] / raw["p50_us"]
         print(
-            f"{r['layer']:<10} {r['loop']:<8} {r['where']:<12} {r['p50_us']:>8.1f} {r['p99_us']:>8.1f}"
-            f" {r['p50_vs_raw']:>7.2f}× {r['loss_free_rate']:>16,.0f}"
+            f"{r['layer']:<13} {r['loop']:<8} {r['where']:<12} {fmt(r['p50_us'], '>8.1f')} {fmt(r['p99_us'], '>8.1f')}"
+            f" {fmt(r['p50_vs_raw'], '>7.2f')}{'×' if math.isfinite(r['p50_vs_raw']) else ' '}"
+            f" {r['loss_free_rate']:>16,.0f}"
         )
+    print("gazeserve-rx: a raw sender of pre-encoded valid messages, so its rate is the receiver's capacity")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"message_bytes": size, "rows": rows}, f, indent=2)
