@@ -115,3 +115,13 @@ def test_command_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert "bad.csv" in capsys.readouterr().err
     assert cmd.main(_args(input=str(bad), output=str(tmp_path / "o.csv"), params='{"threshold": -1}')) == 2
     assert cmd.main(_args(input=str(bad), output=str(tmp_path / "o.csv"), normalized=True)) == 2
+
+
+def test_command_fixed_threshold_on_neon(shared_data: Path, tmp_path: Path) -> None:
+    src = shared_data / "neon_demo_recording"
+    out = tmp_path / "neon.csv"
+    assert cmd.main(_args(input=str(src), output=str(out))) == 0  # adaptive I-VT
+    assert len(_read(out)) >= 15
+    assert cmd.main(_args(input=str(src), output=str(out), fixed=True)) == 0  # 30 °/s as it is
+    assert _read(out) == []
+    assert cmd.main(_args(input=str(src), output=str(out), method="ibmm", fixed=True)) == 2

@@ -34,8 +34,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--threshold",
         type=float,
         default=None,
-        help="ivt: velocity °/s; idt: dispersion °; ibmm: fallback velocity °/s (default: shipped defaults)",
+        help="ivt: velocity °/s; idt: dispersion °; ibmm: fallback velocity °/s (default: shipped defaults); "
+        "for ivt/idt a floor the noise-adaptive threshold may raise, unless --fixed",
     )
+    p.add_argument("--fixed", action="store_true", help="ivt/idt: keep the threshold fixed (no noise adaptation)")
     p.add_argument("--min-duration-ms", type=float, default=None, help="minimum fixation duration (default 100)")
     p.add_argument("--max-duration-ms", type=float, default=None, help="split longer fixations (default: never)")
     p.add_argument("--dispersion", choices=("salvucci", "angular"), default=None, help="dispersion measure")
@@ -63,6 +65,10 @@ def build_params(args: argparse.Namespace):
         raise ValueError("--params must be a JSON object")
     if args.threshold is not None:
         data["fallback_threshold" if args.method == "ibmm" else "threshold"] = args.threshold
+    if getattr(args, "fixed", False):
+        if args.method == "ibmm":
+            raise ValueError("--fixed applies to ivt and idt (I-BMM fits its own decision)")
+        data["adaptive"] = False
     for opt, key in (
         ("min_duration_ms", "min_duration_ms"),
         ("max_duration_ms", "max_duration_ms"),
