@@ -292,6 +292,7 @@ def _child_main(argv: list[str]) -> int:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--latency-rate", type=float, default=1000.0, help="offered rate for latency, msg/s")
     p.add_argument("--latency-count", type=int, default=2000)
+    p.add_argument("--repeat", type=int, default=3, help="latency rounds; figures are medians over them")
     p.add_argument("--count", type=int, default=100_000, help="messages per throughput step")
     p.add_argument("--max-rate", type=float, default=800_000, help="highest rate to try, msg/s")
     p.add_argument("--json", help="also write the figures to this file")
@@ -303,20 +304,28 @@ def main(args: argparse.Namespace) -> int:
     rows: list[dict[str, Any]] = []
     setups = [("raw", "-"), ("raw-fifo", "-")] + [("gazeserve", lp) for lp in available_loops()]
     rx_only = [("gazeserve-rx", lp) for lp in available_loops()]
+    # Latency: every set-up in turn, --repeat rounds, so a burst of load elsewhere on the machine
+    # hits all of them alike; each figure is the median over the rounds.
+    lat_runs: dict[tuple[str, str, str], list[tuple[float, float, int]]] = {}
+    for _ in range(args.repeat):
+        for where in ("in-process", "two-process"):
+            for layer, loop in setups:
+                got, lat, _ = measure(layer, where, args.latency_count, args.latency_rate, timeout=5.0, loop=loop)
+                a = np.asarray(lat[50:]) * 1e6  # skip the link's warm-up
+                p50 = float(np.percentile(a, 50)) if a.size else float("nan")
+                p99 = float(np.percentile(a, 99)) if a.size else float("nan")
+                lat_runs.setdefault((layer, loop, where), []).append((p50, p99, args.latency_count - got))
     for where in ("in-process", "two-process"):
         for layer, loop in setups + (rx_only if where == "two-process" else []):
-            if layer == "gazeserve-rx":  # a fixed pre-encoded t: throughput only
-                got, lat = args.latency_count, []
-            else:
-                got, lat, _ = measure(layer, where, args.latency_count, args.latency_rate, timeout=5.0, loop=loop)
-            a = np.asarray(lat[50:]) * 1e6  # skip the link's warm-up
+            runs = lat_runs.get((layer, loop, where), [])  # gazeserve-rx: fixed pre-encoded t, no latency
             row: dict[str, Any] = {
                 "layer": layer,
                 "loop": loop,
                 "where": where,
-                "p50_us": float(np.percentile(a, 50)) if a.size else float("nan"),
-                "p99_us": float(np.percentile(a, 99)) if a.size else float("nan"),
-                "latency_lost": args.latency_count - got,
+                "p50_us": float(np.median([r[0] for r in runs])) if runs else float("nan"),
+                "p99_us": float(np.median([r[1] for r in runs])) if runs else float("nan"),
+                "p50_rounds_us": [r[0] for r in runs],
+                "latency_lost": sum(r[2] for r in runs),
             }
             best = 0.0
             for rate in [r for r in RATES if r <= args.max_rate]:
