@@ -12,6 +12,7 @@ from gazeserve.pipelines.fixations.base import FixationEvent
 from gazeserve.pipelines.fixations.batch import detect, to_visual_deg
 from gazeserve.pipelines.fixations.component import FixationDetector
 from gazeserve.pipelines.fixations.geometry import DEFAULT_GEOMETRY
+from gazeserve.pipelines.fixations.ibmm import IBMMDetector, IBMMParams
 from gazeserve.pipelines.fixations.idt import IDTDetector, IDTParams
 from gazeserve.pipelines.fixations.ivt import IVTDetector, IVTParams
 
@@ -42,7 +43,9 @@ def noisy_trace(seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, list
     return np.arange(len(xs)) / RATE, x, y, fixes
 
 
-def stream(det: IVTDetector | IDTDetector, t: np.ndarray, x: np.ndarray, y: np.ndarray) -> list[FixationEvent]:
+def stream(
+    det: IVTDetector | IDTDetector | IBMMDetector, t: np.ndarray, x: np.ndarray, y: np.ndarray
+) -> list[FixationEvent]:
     out: list[FixationEvent] = []
     for i in range(len(t)):
         out += det.update(float(t[i]), float(x[i]), float(y[i]))
@@ -186,3 +189,13 @@ def test_idt_threshold_follows_position_noise() -> None:
     assert [(e.kind, e.start_t, e.end_t) for e in b] == [
         (e.kind, e.start_t, e.end_t) for e in stream(IDTDetector(), t, x, y)
     ]
+
+
+def test_ibmm_fallback_follows_the_noise_until_fitted() -> None:
+    t, x, y, _ = noisy_trace(seed=3)
+    fixed = closed(stream(IBMMDetector(IBMMParams(adaptive=False, calibration_s=30.0)), t, x, y))
+    det = IBMMDetector(IBMMParams(calibration_s=30.0))  # never fitted on this 3 s trace: fallback only
+    fx = closed(stream(det, t, x, y))
+    assert not det.mixture.fitted_
+    assert fixed == [] and len(fx) >= 5
+    assert det._fallback == pytest.approx(5.0 * det.noise.sigma)  # type: ignore[union-attr]

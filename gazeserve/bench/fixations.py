@@ -11,7 +11,10 @@
    overlaps in time, and our onset minus Neon's (median, IQR, ms) for the best-overlapping pairs.
 
 The defaults were tuned on this same labelled set (there is no other); ``--loo`` adds a
-leave-one-recording-out check of the I-VT threshold choice.
+leave-one-recording-out check of the I-VT threshold choice. I-VT and I-DT ship with noise-adaptive
+thresholds (the configured threshold a floor, raised to a multiple of the measured noise); on the
+EyeLink set the floors hold almost everywhere, on Neon's 200 Hz gaze they rise, and the table
+"fixed thresholds on Neon" shows what the floors alone would find there.
 """
 
 from __future__ import annotations
@@ -171,12 +174,16 @@ def main(args: argparse.Namespace) -> int:
     neon_dir = args.data / "neon_demo_recording"
     if neon_dir.is_dir():
         print("\nNeon demo recording: our fixations vs Neon's own")
-        print(f"{'detector':<12} {'ours':>5} {'neon':>5} {'matched':>8} {'onset med':>10} {'onset IQR':>10}")
-        for name, (method, over) in DETECTORS.items():
+        print(f"{'detector':<18} {'ours':>5} {'neon':>5} {'matched':>8} {'onset med':>10} {'onset IQR':>10}")
+        fixed = {f"{n} fixed": (m, {**o, "adaptive": False}) for n, (m, o) in DETECTORS.items() if m != "ibmm"}
+        for name, (method, over) in {**DETECTORS, **fixed}.items():
             a = neon_agreement(neon_dir, method, _params(method, over))
-            figures["detectors"][name]["neon"] = a
+            if name in figures["detectors"]:
+                figures["detectors"][name]["neon"] = a
+            else:
+                figures.setdefault("neon_fixed_thresholds", {})[name] = a
             print(
-                f"{name:<12} {a['our_fixations']:5.0f} {a['neon_fixations']:5.0f} {a['matched_share']:8.1%} "
+                f"{name:<18} {a['our_fixations']:5.0f} {a['neon_fixations']:5.0f} {a['matched_share']:8.1%} "
                 f"{a['onset_median_ms']:8.1f}ms {a['onset_iqr_ms']:8.1f}ms"
             )
     if not args.no_speed:

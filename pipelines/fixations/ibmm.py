@@ -7,7 +7,8 @@ velocity distributions are log-normal-like, so two Gaussians fit them far better
 scale), and it is
 
 - **fit from a calibration stretch**: the first ``calibration_s`` seconds of the stream (EM; until
-  then the decision falls back to a fixed ``fallback_threshold``; a fit that does not separate slow
+  then the decision falls back to I-VT with ``fallback_threshold``, raised with the measured noise by
+  I-VT's adaptive rule unless ``adaptive`` is off; a fit that does not separate slow
   from fast movement — a stretch without saccades — is refused and the stretch extended), or given
   up front
   (``VelocityMixture.fit`` on a calibration recording, passed as ``params.mixture``);
@@ -24,6 +25,7 @@ import math
 
 import numpy as np
 from gazeserve.pipelines.fixations.ivt import VelocityDetector, VelocityParams
+from gazeserve.pipelines.fixations.noise import RAYLEIGH_MEDIAN, AdaptiveParams
 from pydantic import BaseModel, ConfigDict, Field
 
 __all__ = ["IBMMDetector", "IBMMParams", "MixtureParams", "VelocityMixture"]
@@ -117,11 +119,14 @@ class VelocityMixture:
         return m
 
 
-class IBMMParams(VelocityParams):
-    """I-BMM settings (velocities in space units/s)."""
+class IBMMParams(VelocityParams, AdaptiveParams):
+    """I-BMM settings (velocities in space units/s); ``adaptive`` applies to the fallback threshold."""
 
     calibration_s: float = Field(default=2.0, gt=0, description="fit the mixture on this first stretch")
-    fallback_threshold: float = Field(default=30.0, gt=0, description="I-VT threshold until the fit exists")
+    fallback_threshold: float = Field(
+        default=30.0, gt=0, description="I-VT threshold until the fit exists (a floor when ``adaptive``)"
+    )
+    noise_factor: float = Field(default=5.0, gt=0, description="adaptive fallback ≥ noise_factor·σ̂ (as I-VT)")
     min_separation: float = Field(default=10.0, gt=1, description="fast/slow median ratio a fit must reach")
     adapt_rate: float = Field(default=0.0, ge=0, lt=1, description="online EM forgetting factor per sample")
     mixture: MixtureParams | None = Field(default=None, description="a mixture fitted beforehand")
@@ -154,10 +159,16 @@ class IBMMDetector(VelocityDetector):
         super()._start()
         self._calib_n = max(20, round(self.params.calibration_s / (self.dt or 0.001)))
         self._calib_n0 = self._calib_n
+        # until the mixture is fitted, the fallback I-VT threshold follows the noise as I-VT's does
+        self.noise = None if self.mixture.fitted_ else self.params.noise_level(self.dt or 0.001, RAYLEIGH_MEDIAN)
 
     def observe_velocity(self, v: float) -> None:
         m = self.mixture
         if not m.fitted_:
+            nz = self.noise
+            if nz is not None and nz.push(v):
+                p = self.params
+                self._fallback = max(p.fallback_threshold, p.noise_factor * nz.sigma)  # type: ignore[operator]
             self._calib.append(v)
             if self._calib_n is not None and len(self._calib) >= self._calib_n:
                 self._try_fit()
