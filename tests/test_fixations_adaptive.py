@@ -199,3 +199,15 @@ def test_ibmm_fallback_follows_the_noise_until_fitted() -> None:
     assert not det.mixture.fitted_
     assert fixed == [] and len(fx) >= 5
     assert det._fallback == pytest.approx(5.0 * det.noise.sigma)  # type: ignore[union-attr]
+
+
+def test_noise_estimate_survives_a_stream_pause() -> None:
+    comp = FixationDetector()
+    for s in scene_norm_samples()[:400]:
+        comp.handle(s)
+    before = comp.detectors["core"]
+    assert before.noise_sigma is not None
+    comp._flush_all()  # as after close_after_s without gaze
+    after = comp.detectors["core"]
+    assert after is not before and after.noise_sigma == before.noise_sigma
+    assert isinstance(after, IVTDetector) and after.scale == before.scale > 1.0  # type: ignore[attr-defined]

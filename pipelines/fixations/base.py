@@ -25,6 +25,7 @@ from typing import Any, Literal
 
 import numpy as np
 from gazeserve.pipelines.fixations.geometry import Geometry
+from gazeserve.pipelines.fixations.noise import NoiseLevel
 from gazeserve.pipelines.fixations.quality import MISSING, VALID, QualityParams, SampleGate, goal_eligible
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -403,6 +404,8 @@ class StreamingDetector(ABC):
         self._max_gap_s = params.quality.max_gap_ms / 1000.0
         self._bridge = params.quality.bridge_distance
         self.n_fixations = 0
+        #: the adaptive threshold's noise estimate (made in ``_start`` by detectors that adapt)
+        self.noise: NoiseLevel | None = None
 
     # --- public --------------------------------------------------------------------------------
     def update(
@@ -528,6 +531,22 @@ class StreamingDetector(ABC):
     @property
     def counts(self) -> dict[str, int]:
         return dict(self.gate.counts)
+
+    @property
+    def noise_sigma(self) -> float | None:
+        """The adaptive threshold's latest noise σ̂ (detector-specific units), None before one exists."""
+        return self.noise.sigma if self.noise else None
+
+    def inherit_noise(self, prev: StreamingDetector) -> None:
+        """Start from ``prev``'s noise window (same rate), e.g. a fresh detector after a stream pause."""
+        if self.noise is not None and prev.noise is not None:
+            self.noise.inherit(prev.noise)
+            if self.noise.sigma is not None:
+                self._retune()
+
+    def _retune(self) -> None:
+        """Apply a new noise estimate to the thresholds (detectors with an adaptive threshold)."""
+        return None  # nothing adapts by default
 
     # --- for subclasses ------------------------------------------------------------------------
     def _start(self) -> None:

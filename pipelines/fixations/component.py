@@ -248,8 +248,7 @@ class FixationDetector(Component):
             fresh._refresh()
         if fresh.dt is not None:
             fresh._start()
-            if isinstance(fresh, IVTDetector | IDTDetector) and type(det) is type(fresh):
-                fresh.inherit_noise(det)  # type: ignore[arg-type]
+            fresh.inherit_noise(det)
         return fresh
 
     def _publish(self, ctx: Context, events: list[tuple[str, str, FixationEvent]]) -> None:

@@ -165,10 +165,8 @@ class IBMMDetector(VelocityDetector):
     def observe_velocity(self, v: float) -> None:
         m = self.mixture
         if not m.fitted_:
-            nz = self.noise
-            if nz is not None and nz.push(v):
-                p = self.params
-                self._fallback = max(p.fallback_threshold, p.noise_factor * nz.sigma)  # type: ignore[operator]
+            if self.noise is not None and self.noise.push(v):
+                self._retune()
             self._calib.append(v)
             if self._calib_n is not None and len(self._calib) >= self._calib_n:
                 self._try_fit()
@@ -194,6 +192,10 @@ class IBMMDetector(VelocityDetector):
                     m.variances_[::-1].copy(),
                 )
             self._refresh()
+
+    def _retune(self) -> None:
+        p = self.params
+        self._fallback = max(p.fallback_threshold, p.noise_factor * self.noise_sigma)  # type: ignore[operator]
 
     def _try_fit(self) -> None:
         """Fit the calibration stretch; accept only a mixture that separates fixations from saccades.

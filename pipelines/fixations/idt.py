@@ -35,7 +35,7 @@ from gazeserve.pipelines.fixations.base import (
     RunningFixation,
     StreamingDetector,
 )
-from gazeserve.pipelines.fixations.noise import RAYLEIGH_MEDIAN, AdaptiveParams, NoiseLevel
+from gazeserve.pipelines.fixations.noise import RAYLEIGH_MEDIAN, AdaptiveParams
 from gazeserve.pipelines.fixations.velocity import StreamingSmoother, batch_smooth, window_samples
 from pydantic import Field
 
@@ -69,20 +69,11 @@ class IDTDetector(StreamingDetector):
         self._in_gap = False
         self._smooth: StreamingSmoother | None = None
         self._ring: list[tuple[float, bool, float, float | None, float | None]] = []
-        self.noise: NoiseLevel | None = None  # σ̂ of the positions (space units), once the rate is known
         self._last_ok = False  # the previous segmented sample was valid; it was at (_lx, _ly)
         self._lx = self._ly = 0.0
 
-    @property
-    def noise_sigma(self) -> float | None:
-        """The latest σ̂ (space units), None before the first estimate."""
-        return self.noise.sigma if self.noise else None
-
-    def inherit_noise(self, prev: IDTDetector) -> None:
-        """Start from ``prev``'s noise window (same rate), e.g. a fresh detector after a stream pause."""
-        if self.noise is not None and prev.noise is not None:
-            self.noise.inherit(prev.noise)
-            self._thr = prev._thr
+    def _retune(self) -> None:
+        self._thr = max(self.params.threshold, self.params.noise_factor * self.noise_sigma)  # type: ignore[operator]
 
     def _smoothing_window(self) -> int:
         if self.params.smoothing_ms <= 0.0:
@@ -96,6 +87,7 @@ class IDTDetector(StreamingDetector):
             self._smooth = StreamingSmoother(n, self.dt or 0.001)
             self._ring = [(0.0, False, 0.0, None, None)] * n
         if self.params.dispersion == "salvucci" or self.space == "visual_deg":
+            # σ̂ of the positions (space units) from consecutive differences
             self.noise = self.params.noise_level(self.dt or 0.001, math.sqrt(2.0) * RAYLEIGH_MEDIAN)
 
     def _ingest(
@@ -134,7 +126,7 @@ class IDTDetector(StreamingDetector):
         nz = self.noise
         if nz is not None:
             if valid and self._last_ok and nz.push(math.hypot(x - self._lx, y - self._ly)):
-                self._thr = max(self.params.threshold, self.params.noise_factor * nz.sigma)  # type: ignore[operator]
+                self._retune()
             self._last_ok = valid
             self._lx = x
             self._ly = y

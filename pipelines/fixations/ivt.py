@@ -45,7 +45,7 @@ from gazeserve.pipelines.fixations.base import (
     RunningFixation,
     StreamingDetector,
 )
-from gazeserve.pipelines.fixations.noise import RAYLEIGH_MEDIAN, AdaptiveParams, NoiseLevel
+from gazeserve.pipelines.fixations.noise import RAYLEIGH_MEDIAN, AdaptiveParams
 from gazeserve.pipelines.fixations.velocity import StreamingVelocity, batch_velocity, window_samples
 from pydantic import Field
 
@@ -247,28 +247,15 @@ class IVTDetector(VelocityDetector):
     def __init__(self, params: IVTParams | None = None, space: str = "visual_deg") -> None:
         super().__init__(params or IVTParams(), space)
         self._thr = self.params.threshold
-        self.noise: NoiseLevel | None = None  # σ̂ of the speed (space units/s), once the rate is known
         self.scale = 1.0  # effective thresholds / configured ones
-
-    @property
-    def noise_sigma(self) -> float | None:
-        """The latest σ̂ (space units/s), None before the first estimate."""
-        return self.noise.sigma if self.noise else None
 
     def _start(self) -> None:
         super()._start()
-        self.noise = self.params.noise_level(self.dt or 0.001, RAYLEIGH_MEDIAN)
+        self.noise = self.params.noise_level(self.dt or 0.001, RAYLEIGH_MEDIAN)  # σ̂ of the speed, units/s
 
     def observe_velocity(self, v: float) -> None:
         if self.noise is not None and self.noise.push(v):
             self._retune()
-
-    def inherit_noise(self, prev: IVTDetector) -> None:
-        """Start from ``prev``'s noise window (same rate), e.g. a fresh detector after a stream pause."""
-        if self.noise is not None and prev.noise is not None:
-            self.noise.inherit(prev.noise)
-            if self.noise.sigma is not None:
-                self._retune()
 
     def _retune(self) -> None:
         """Thresholds = configured × max(1, λ·σ̂ / threshold)."""
