@@ -12,10 +12,16 @@ FFMPEG backend (the ``mpjpeg`` demuxer): the tracker's own capture code runs unc
 sits at the transport boundary. Each part carries ``Content-Length`` so the demuxer need not scan
 for the boundary.
 
-Latency: a client gets the newest frame only; while its socket has not drained the previous one,
-frames are skipped for it (counted), so a slow reader never accumulates a backlog of old frames in
-this server. Rendering and encoding (a few ms per frame) run on one worker thread, never on the
-event loop; nothing is rendered while no client is connected.
+Latency: a client gets the newest frame only; while its socket has not taken the previous one,
+frames are skipped for it (counted), and the server keeps at most about one frame in its own
+buffers (asyncio write buffer limit 0, small ``SO_SNDBUF``). A reader that keeps up (the tracker
+needs ~1–2 ms per 320×240 frame) gets each frame ~0.5 ms after it is published. A reader slower
+than ``fps`` still lags by whatever its own side buffers (the kernel receive buffer and FFMPEG's
+I/O buffer: ~0.5–1 s at 30 fps), which no server can drain: such a reader must grab continuously
+and keep the newest frame. FFMPEG's stream probing at open (OpenCV issue #4528: blocking for
+``max_analyze_duration`` on low-rate MJPEG) does not bite here: opening takes 0.03 s at 30 fps and
+0.16 s at 5 fps. Rendering and encoding run on one worker thread, never on the event loop;
+nothing is rendered while no client is connected.
 
 :meth:`SimCamera.hide_marker` hides the disc (an occlusion), for tests and demos.
 """
@@ -80,7 +86,7 @@ class SimCameraConfig(ComponentConfig):
     client_timeout_s: float = Field(default=2.0, gt=0)
     #: Kernel send buffer per client, bytes: small, so frames wait here (and get skipped) rather
     #: than queue up in the socket.
-    send_buffer_bytes: int = Field(default=65536, ge=4096)
+    send_buffer_bytes: int = Field(default=16384, ge=4096)
 
     @field_validator("path")
     @classmethod
@@ -231,6 +237,8 @@ class SimCamera(Component):
             with contextlib.suppress(OSError):
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, cfg.send_buffer_bytes)
                 sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        # drain() returns only once everything is in the kernel: no frames queue in asyncio either.
+        writer.transport.set_write_buffer_limits(high=0)
         writer.write(
             b"HTTP/1.0 200 OK\r\n"
             + f"Content-Type: multipart/x-mixed-replace; boundary={BOUNDARY}\r\n".encode("ascii")
