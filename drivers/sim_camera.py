@@ -297,7 +297,11 @@ class SimCamera(Component):
         # One worker: frames are rendered in order and the renderer's RNG is never shared.
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-camera-render")
         loop = asyncio.get_running_loop()
-        server = await asyncio.start_server(self._handle, cfg.host, cfg.port, reuse_address=True)
+        try:
+            server = await asyncio.start_server(self._handle, cfg.host, cfg.port, reuse_address=True)
+        except OSError as e:
+            pool.shutdown(wait=False)
+            raise OSError(e.errno, f"sim-camera cannot listen on {cfg.host}:{cfg.port}: {e.strerror or e}") from None
         self.port = int(server.sockets[0].getsockname()[1])
         ctx.event("camera_serving", self.url, url=self.url, port=self.port)
         x = y = float("nan")

@@ -163,3 +163,14 @@ def test_sim_with_camera_rig_wires_the_camera_pose_into_the_loop() -> None:
     assert cam.robot == by_plugin["sim-scara"].config["robot"]
     assert by_plugin["motion-controller"].config["pose_source"] == tracker.name
     assert by_plugin["goal-queue"].config["pose_source"] == tracker.name
+
+
+async def test_a_port_in_use_is_a_clear_error() -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        async with loopback_bus() as bus:
+            with pytest.raises(OSError, match=f"sim-camera cannot listen on 127.0.0.1:{port}"):
+                async with running(SimCamera(SimCameraConfig(port=port)), bus, "camera"):
+                    await asyncio.sleep(0.1)
