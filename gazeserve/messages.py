@@ -106,8 +106,10 @@ class Fixation(Message):
 
     A detector publishes ``status="open"`` as soon as the minimum duration is met (so goal models can
     act early), may update it, and publishes ``status="closed"`` once with the final values. The same
-    ``id`` is kept throughout. ``x``/``y`` are the centroid in ``space`` units; ``dispersion`` is in
-    the same units (degrees for angular dispersion). ``t`` is the publication time.
+    ``id`` is kept throughout. ``x``/``y`` are the centroid in ``space`` units. ``dispersion`` is in
+    the units the detector worked in: mm for ``plane_mm``, degrees of visual angle for a detector
+    that converted scene or surface positions to degrees (the default) and for angular I-DT.
+    ``t`` is the publication time.
     """
 
     KIND: ClassVar[str] = "fixation"
