@@ -52,6 +52,51 @@ class MarkerTrackerConfig(ComponentConfig):
     reopen_max_s: float = Field(default=5.0, gt=0)
 
 
+class _NewestFrame:
+    """Reads a live capture on its own thread and keeps only the newest frame (with its read time)."""
+
+    def __init__(self, cap: cv2.VideoCapture, stop: threading.Event) -> None:
+        self._cap = cap
+        self._stop = stop
+        self._cond = threading.Condition()
+        self._frame: object | None = None
+        self._t = 0.0
+        self._fresh = False
+        self._ok = True
+        self.skipped = 0
+        self._thread = threading.Thread(target=self._read, name="marker-grab", daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            ok, frame = self._cap.read()
+            t = time.monotonic()
+            with self._cond:
+                if self._fresh:
+                    self.skipped += 1  # the previous frame was never processed: it is stale now
+                self._ok, self._frame, self._t, self._fresh = ok and frame is not None, frame, t, True
+                self._cond.notify()
+                if not self._ok:
+                    return
+
+    def take(self) -> tuple[bool, object | None, float]:
+        """The newest unprocessed frame; (False, None, t) once the source ended or we are stopping."""
+        with self._cond:
+            while not (self._fresh or self._stop.is_set() or not self._thread.is_alive()):
+                self._cond.wait(0.1)
+            if not self._fresh:
+                return False, None, time.monotonic()
+            self._fresh = False
+            return self._ok, self._frame, self._t
+
+    def close(self) -> bool:
+        """Wait for the reader to leave ``read()``; True when the capture may be released."""
+        self._thread.join(timeout=1.0)
+        # OpenCV must not release a capture another thread is reading; a reader stuck in a dead
+        # stream keeps its capture until the process ends (the thread is a daemon).
+        return not self._thread.is_alive()
+
+
 class MarkerTracker(Component):
     """Top-camera tracker of the end-effector's colour marker (AprilTag-calibrated plane)."""
 
@@ -66,6 +111,9 @@ class MarkerTracker(Component):
         self.detail = ""
         self.ended = False
         self.frame_errors = 0
+        #: Frames a live source delivered while the previous one was still being processed.
+        self.frames_skipped = 0
+        self._newest: _NewestFrame | None = None
         self._last_error_log = -1e9
 
     def _source(self) -> int | str:
@@ -102,10 +150,18 @@ class MarkerTracker(Component):
             backoff = cfg.reopen_initial_s
             period = 1.0 / cfg.fps if cfg.fps else 0.0
             next_t = time.monotonic()
+            # A live source is drained by its own thread and only the newest frame is processed:
+            # otherwise frames queue up in the OS and decoder buffers whenever processing is slower
+            # than the camera, and a pose read "now" would show where the arm was seconds ago.
+            newest = None if is_file else _NewestFrame(cap, stop)
+            self._newest = newest
             try:
                 while not stop.is_set():
-                    ok, frame = cap.read()
-                    t = time.monotonic()
+                    if newest is None:
+                        ok, frame = cap.read()
+                        t = time.monotonic()
+                    else:
+                        ok, frame, t = newest.take()
                     if not ok or frame is None:
                         break
                     try:
@@ -121,7 +177,12 @@ class MarkerTracker(Component):
                         next_t += period
                         stop.wait(max(0.0, next_t - time.monotonic()))
             finally:
-                cap.release()
+                releasable = True
+                if newest is not None:
+                    releasable = newest.close()
+                    self.frames_skipped += newest.skipped
+                if releasable:
+                    cap.release()
             if stop.is_set():
                 return
             if is_file and not cfg.loop:
@@ -204,6 +265,7 @@ class MarkerTracker(Component):
                         frames=float(frames),
                         tracked_fraction=tracked / frames,
                         frame_errors=float(self.frame_errors),
+                        frames_skipped=float(self.frames_skipped + (self._newest.skipped if self._newest else 0)),
                         calibrated=float(self.vision.calibrated),
                     )
         finally:

@@ -174,3 +174,39 @@ async def test_a_port_in_use_is_a_clear_error() -> None:
             with pytest.raises(OSError, match=f"sim-camera cannot listen on 127.0.0.1:{port}"):
                 async with running(SimCamera(SimCameraConfig(port=port)), bus, "camera"):
                     await asyncio.sleep(0.1)
+
+
+async def test_a_slow_tracker_processes_the_newest_frame_not_a_backlog() -> None:
+    """Processing slower than the camera (80 ms a frame at 30 fps) must not let poses lag behind."""
+    port = free_port()
+    pos = [-120.0, 100.0]
+    tracker = MarkerTracker(
+        MarkerTrackerConfig(
+            name="camera", device=f"http://127.0.0.1:{port}/stream.mjpg", vision=MarkerVisionConfig(focal_px=280.0)
+        )
+    )
+    process = tracker.vision.process
+
+    def slow(frame, t):  # type: ignore[no-untyped-def]
+        import time as _time
+
+        _time.sleep(0.08)
+        return process(frame, t)
+
+    tracker.vision.process = slow  # type: ignore[method-assign]
+    async with loopback_bus() as bus:
+        poses = bus.subscribe(topics.end_effector("camera"), maxsize=64)
+        arm = asyncio.create_task(_arm(bus, pos))
+        try:
+            async with running(tracker, bus, "tracker"), _camera(bus, port, "camera"):
+                await _until(poses, _near(*pos), 5.0)
+                await asyncio.sleep(2.0)  # a backlog would build up here
+                pos[:] = [150.0, 290.0]
+                moved = asyncio.get_running_loop().time()
+                await _until(poses, _near(*pos), 3.0)
+                lag = asyncio.get_running_loop().time() - moved
+        finally:
+            arm.cancel()
+    # With a backlog the new position would show up only after ~2 s of queued frames.
+    assert lag < 0.6, f"the pose lagged {lag:.2f} s behind the arm"
+    assert tracker._newest is not None and tracker._newest.skipped > 10
