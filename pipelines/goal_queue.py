@@ -42,7 +42,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from gazeserve import topics
 from gazeserve.component import Component, ComponentConfig, Context
@@ -87,10 +87,17 @@ class GoalQueueConfig(ComponentConfig):
     use_fixations: bool = True
     #: The end-effector within this distance of a goal reaches it, mm (thesis: 10 mm).
     reach_mm: float = Field(default=10.0, gt=0.0)
-    #: End-effector positions come from tracker poses of this source (``None``: not used).
+    #: End-effector positions come from tracker poses of this source (``None`` or ``""``: not used).
     pose_source: str | None = "*"
-    #: …and from the state of this robot while attached (``None``: not used).
+    #: …and from the state of this robot while attached (``None`` or ``""``: not used).
     robot: str | None = "*"
+
+    @field_validator("pose_source", "robot")
+    @classmethod
+    def _empty_is_none(cls, v: str | None) -> str | None:
+        # TOML has no null: an empty string is how a rig file says "not used".
+        return v or None
+
     #: Republish the unchanged state this often, s (for late subscribers).
     republish_s: float = Field(default=1.0, gt=0.0)
 

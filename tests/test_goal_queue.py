@@ -242,3 +242,8 @@ async def test_component_resets_on_a_new_trial_scene() -> None:
             bus.publish(topics.scene(), Scene(t=20.0, goals=GOALS))  # a new trial
             st = await _next_state(states, lambda s: s.reason == "new trial")
             assert st.reached == [] and st.current is None
+
+
+def test_an_empty_source_in_a_rig_file_means_not_used() -> None:
+    cfg = GoalQueueConfig(pose_source="", robot="")
+    assert cfg.pose_source is None and cfg.robot is None
