@@ -7,7 +7,9 @@ Each set-up is measured the same way with the same ~235-byte payload (a full ``G
   any consumer outside zenoh's own callback pays);
 - ``gazeserve`` encodes a message, publishes it through :class:`~gazeserve.bus.Bus`, and a
   coroutine receives it through a :class:`~gazeserve.bus.Subscription` (hand-off into asyncio,
-  msgpack decode and pydantic validation included), on the standard loop and on uvloop.
+  msgpack decode and pydantic validation included), on the standard loop and on uvloop;
+- ``gazeserve-rx`` (two processes) sends pre-encoded valid messages raw, patching ``t`` in at send
+  time, to a gazeserve receiver: the receiving layer's own share of the latency, and its capacity.
 
 Each runs in one process and between two processes on loopback. Latency is one-way: the sender
 stamps ``time.monotonic()`` (one clock for every process on a host) and the receiver subtracts it on
@@ -88,20 +90,32 @@ def send_raw(session: Any, n: int, rate: float) -> None:
     pub.undeclare()
 
 
-def send_valid(session: Any, n: int, rate: float) -> None:
-    """Raw puts of one pre-encoded, valid gazeserve message: the receiver's capacity, not the sender's."""
-    import zenoh
-
+def _valid_payload() -> tuple[bytearray, int]:
+    """A pre-encoded valid gazeserve message and the offset of its ``t`` (a msgpack float64)."""
     from gazeserve.wire import encode
 
+    marker = 1234.5678125
+    body = bytearray(encode(_sample(marker)))
+    at = body.find(b"\xcb" + struct.pack(">d", marker))
+    if at < 0:
+        raise RuntimeError("t is not encoded as a msgpack float64")
+    return body, at + 1
+
+
+def send_valid(session: Any, n: int, rate: float) -> None:
+    """Raw puts of a pre-encoded valid gazeserve message with ``t`` patched in at send time: the
+    receiving layer's own latency and capacity, with no encoding cost on the sender."""
+    import zenoh
+
     pub = session.declare_publisher(KEY, congestion_control=zenoh.CongestionControl.BLOCK)
-    payload = encode(_sample(time.monotonic()))
+    buf, at = _valid_payload()
     every = _every(rate)
     t0 = time.monotonic()
     for i in range(n):
         if i % every == 0:
             _pace(i, t0, rate)
-        pub.put(payload)
+        struct.pack_into(">d", buf, at, time.monotonic())
+        pub.put(bytes(buf))
     pub.undeclare()
 
 
@@ -302,14 +316,15 @@ def main(args: argparse.Namespace) -> int:
     from gazeserve.eventloop import available_loops
 
     rows: list[dict[str, Any]] = []
-    setups = [("raw", "-"), ("raw-fifo", "-")] + [("gazeserve", lp) for lp in available_loops()]
-    rx_only = [("gazeserve-rx", lp) for lp in available_loops()]
+    loops = available_loops()
+    setups = [("raw", "-"), ("raw-fifo", "-")] + [("gazeserve", lp) for lp in loops]
+    rx_only = [("gazeserve-rx", lp) for lp in loops]
     # Latency: every set-up in turn, --repeat rounds, so a burst of load elsewhere on the machine
     # hits all of them alike; each figure is the median over the rounds.
     lat_runs: dict[tuple[str, str, str], list[tuple[float, float, int]]] = {}
     for _ in range(args.repeat):
         for where in ("in-process", "two-process"):
-            for layer, loop in setups:
+            for layer, loop in setups + (rx_only if where == "two-process" else []):
                 got, lat, _ = measure(layer, where, args.latency_count, args.latency_rate, timeout=5.0, loop=loop)
                 a = np.asarray(lat[50:]) * 1e6  # skip the link's warm-up
                 p50 = float(np.percentile(a, 50)) if a.size else float("nan")
@@ -317,7 +332,7 @@ def main(args: argparse.Namespace) -> int:
                 lat_runs.setdefault((layer, loop, where), []).append((p50, p99, args.latency_count - got))
     for where in ("in-process", "two-process"):
         for layer, loop in setups + (rx_only if where == "two-process" else []):
-            runs = lat_runs.get((layer, loop, where), [])  # gazeserve-rx: fixed pre-encoded t, no latency
+            runs = lat_runs[(layer, loop, where)]
             row: dict[str, Any] = {
                 "layer": layer,
                 "loop": loop,
@@ -357,7 +372,11 @@ def main(args: argparse.Namespace) -> int:
             f" {fmt(r['p50_vs_raw'], '>7.2f')}{'×' if math.isfinite(r['p50_vs_raw']) else ' '}"
             f" {r['loss_free_rate']:>16,.0f}"
         )
-    print("gazeserve-rx: a raw sender of pre-encoded valid messages, so its rate is the receiver's capacity")
+    print(
+        "gazeserve: gazeserve on both ends (the sender builds, validates and encodes each message).\n"
+        "gazeserve-rx: a raw sender of pre-encoded valid messages with t patched in, gazeserve receiving:\n"
+        "  the receiving layer's own latency (hand-off into asyncio, decode, validation) and capacity."
+    )
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"message_bytes": size, "rows": rows}, f, indent=2)
