@@ -110,7 +110,11 @@ def cmd_echo(args: argparse.Namespace) -> int:
     from gazeserve.zenoh_config import build_zenoh_config, client_settings
 
     key = args.keyexpr if args.keyexpr.startswith("gazeserve/") else f"gazeserve/{args.rig}/{args.keyexpr}"
-    session = zenoh.open(build_zenoh_config(client_settings(args.connect)))
+    try:
+        session = zenoh.open(build_zenoh_config(client_settings(args.connect)))
+    except zenoh.ZError as e:
+        print(f"cannot reach a daemon at {args.connect}: {e}", file=sys.stderr)
+        return 2
     import queue
 
     q: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
