@@ -53,8 +53,11 @@ class Subscription(Generic[M]):
         deadline_s: float | None,
         budget_s: float | None,
         owner: str,
+        on_receive: Callable[[], None] | None = None,
     ) -> None:
         self.bus = bus
+        #: Called each time ``recv`` hands out a message (the owner's liveliness beat).
+        self.on_receive = on_receive
         self.topic = topic
         self.owner = owner
         self.maxsize = maxsize
@@ -164,7 +167,8 @@ class Subscription(Generic[M]):
                 msg = await self._recv()
         if self.budget_s is not None:
             self._handed_at = time.monotonic()
-        self.bus.beat(self.owner)
+        if self.on_receive is not None:
+            self.on_receive()
         return msg
 
     async def _recv(self) -> M:
@@ -272,8 +276,6 @@ class Bus:
         self.malformed_total = 0
         self.malformed_by_key: collections.Counter[str] = collections.Counter()
         self._last_malformed_log: dict[str, float] = {}
-        #: Called with a component name whenever that component does bus work (liveliness).
-        self.beat: Callable[[str], None] = lambda name: None
         self._event_topic = Topic("event", Event)
 
     @classmethod

@@ -127,6 +127,7 @@ class Context:
     ) -> Subscription[M]:
         """Subscribe with this component as owner; closed automatically when the component stops."""
         sub = self.bus.subscribe(topic, maxsize=maxsize, deadline_s=deadline_s, budget_s=budget_s, owner=self.name)
+        sub.on_receive = self.beat
         self._subs.append(sub)
         return sub
 

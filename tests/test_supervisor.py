@@ -166,3 +166,18 @@ async def test_a_constructor_that_raises_is_that_components_crash() -> None:
             gaze.drain_nowait()
             assert len(await collect(gaze, 3, timeout=2)) == 3  # the supervisor and the sibling live on
             assert sup.runtimes["ticker"].status == "ok"
+
+
+async def test_receiving_through_ctx_beats() -> None:
+    from gazeserve.component import Context
+    from gazeserve.messages import GazeSample
+
+    async with loopback_bus() as bus:
+        ctx = Context("reader", bus, lease_s=0.2)
+        sub = ctx.subscribe(topics.gaze("eye"))
+        ctx.last_beat -= 10.0  # long ago
+        assert not ctx.is_alive()
+        bus.publish(topics.gaze("eye"), GazeSample(t=0.0, device="eye", x=0.1, y=0.1))
+        await sub.recv(timeout=2)
+        assert ctx.is_alive()
+        ctx.close()
