@@ -13,12 +13,18 @@ import logging
 import signal
 import sys
 
+import zenoh
+
 from gazeserve.bus import Bus
 from gazeserve.config import RigConfig
 from gazeserve.supervisor import Supervisor
 from gazeserve.systemd import SystemdNotifier
 
 log = logging.getLogger("gazeserve.daemon")
+
+
+class DaemonError(RuntimeError):
+    """The daemon cannot start; the text says why and what to do."""
 
 
 def setup_logging(level: str = "INFO") -> None:
@@ -39,7 +45,14 @@ async def serve(rig: RigConfig, duration_s: float | None = None) -> None:
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(sig, main.cancel)
     notifier = SystemdNotifier()
-    bus = Bus.open(rig.zenoh, rig.rig)
+    try:
+        bus = Bus.open(rig.zenoh, rig.rig)
+    except zenoh.ZError as e:
+        raise DaemonError(
+            f"cannot open the zenoh session (listen {rig.zenoh.listen}, connect {rig.zenoh.connect}): {e}\n"
+            "Is another gazeserve already running on that endpoint? Pick another with --listen "
+            "or the [zenoh] table of the rig file."
+        ) from None
     sup = Supervisor(rig, bus, notifier)
     try:
         if duration_s is None:
@@ -68,4 +81,7 @@ def run(rig: RigConfig, duration_s: float | None = None) -> int:
         run_loop(serve(rig, duration_s))
     except KeyboardInterrupt:
         pass
+    except DaemonError as e:
+        print(f"gazeserve: {e}", file=sys.stderr)
+        return 1
     return 0

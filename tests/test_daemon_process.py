@@ -136,3 +136,21 @@ async def test_watchdog_pings_stop_while_the_loop_is_stalled(tmp_path: Path) -> 
     assert pings, "no watchdog pings at all"
     assert max(gaps) > 0.7, f"pings continued through the stall: gaps {gaps}"
     assert sum(1 for g in gaps if g < 0.1) >= 3  # and they resumed at the normal pace
+
+
+def test_a_busy_endpoint_is_a_clear_error_not_a_traceback() -> None:
+    import socket as _socket
+
+    with _socket.socket(_socket.AF_INET, _socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        proc = subprocess.run(
+            [sys.executable, "-m", "gazeserve.cli", "run", "--no-view", "--listen", f"tcp/127.0.0.1:{port}"],
+            capture_output=True,
+            timeout=60,
+        )
+    err = proc.stderr.decode()
+    assert proc.returncode == 1
+    assert "Address already in use" in err and "--listen" in err
+    assert "Traceback" not in err
