@@ -10,14 +10,12 @@ visual degrees first (:func:`to_visual_deg`) so the same thresholds (°, °/s) a
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from gazeserve.pipelines.fixations.base import DetectorParams, FixationEvent
 from gazeserve.pipelines.fixations.component import Method, make_detector
 from gazeserve.pipelines.fixations.geometry import DEFAULT_GEOMETRY, Geometry
-from gazeserve.pipelines.fixations.ibmm import IBMMParams
-from gazeserve.pipelines.fixations.idt import IDTParams
-from gazeserve.pipelines.fixations.ivt import IVTParams
 
 from gazeserve.recordings import GazeRecording
 
@@ -74,17 +72,17 @@ def detect(
     or the format's default when the recording names one), so degree thresholds apply; with
     ``native=True`` the detector runs on the recording's own units.
     """
-    kw: dict[str, IVTParams | IDTParams | IBMMParams] = {}
+    kw: dict[str, Any] = {}  # make_detector's ivt=/idt=/ibmm= keyword for ``method``
     if params is not None:
-        kw[method] = params  # type: ignore[assignment]
+        kw[method] = params
     if native or rec.space == "visual_deg":
-        det = make_detector(method, rec.space, **kw)  # type: ignore[arg-type]
+        det = make_detector(method, rec.space, **kw)
         evs = det.run_arrays(rec.t, rec.x, rec.y, rec.confidence)
         to_xy = None
     else:
         geo = geometry or _guess_geometry(rec)
         xd, yd = to_visual_deg(rec, geo)
-        det = make_detector(method, "visual_deg", **kw)  # type: ignore[arg-type]
+        det = make_detector(method, "visual_deg", **kw)
         # the native positions ride along as the secondary coordinates, so centroids stay native
         evs = det.run_arrays(rec.t, xd, yd, rec.confidence, rec.x, rec.y)
         to_xy = True

@@ -31,7 +31,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import replace
-from typing import Literal
+from typing import Literal, cast
 
 from gazeserve.pipelines.fixations.base import FixationEvent, StreamingDetector
 from gazeserve.pipelines.fixations.geometry import DEFAULT_GEOMETRY, SCENE_SPACES, Geometry
@@ -158,8 +158,10 @@ class FixationDetector(Component):
         if self.config.coordinates == "plane":
             k = self.config.plane_mm_per_deg
             if k is not None:
-                # detected in degrees; the mm centroid rode along as the secondary coordinates
-                ev = replace(ev, x=ev.plane_x, y=ev.plane_y, dispersion=ev.dispersion * k)  # type: ignore[arg-type]
+                # detected in degrees; the mm centroid rode along as the secondary coordinates (every
+                # sample fed in this mode has them, see handle), so the event's plane_* are set
+                px, py = cast(float, ev.plane_x), cast(float, ev.plane_y)
+                ev = replace(ev, x=px, y=py, dispersion=ev.dispersion * k)
             # detected in mm: the centroid is the plane position
             ev = replace(ev, plane_x=ev.x, plane_y=ev.y)
             space = "plane_mm"

@@ -22,6 +22,7 @@ duration) is shared with I-VT (:class:`~.ivt.VelocityDetector`).
 from __future__ import annotations
 
 import math
+from typing import overload
 
 import numpy as np
 from gazeserve.pipelines.fixations.ivt import VelocityDetector, VelocityParams
@@ -57,6 +58,12 @@ class VelocityMixture:
         self.variances_ = np.array([0.1, 0.1])
         self.fitted_ = False
 
+    @overload
+    @staticmethod
+    def transform(v: np.ndarray) -> np.ndarray: ...
+    @overload
+    @staticmethod
+    def transform(v: float) -> float: ...
     @staticmethod
     def transform(v: np.ndarray | float) -> np.ndarray | float:
         return np.log10(np.asarray(v) + _LOG_FLOOR) if isinstance(v, np.ndarray) else math.log10(v + _LOG_FLOOR)
@@ -64,7 +71,7 @@ class VelocityMixture:
     def fit(self, velocities: np.ndarray) -> VelocityMixture:
         """EM on finite velocities (units/s). Needs at least 20 of them."""
         z = np.asarray(velocities, dtype=np.float64)
-        z = self.transform(z[np.isfinite(z)])  # type: ignore[assignment]
+        z = self.transform(z[np.isfinite(z)])
         if z.size < 20:
             raise ValueError(f"need at least 20 finite velocities to fit the mixture, got {z.size}")
         lo, hi = np.percentile(z, [30, 97])
@@ -97,16 +104,16 @@ class VelocityMixture:
             np.log(self.weights_)
             - 0.5 * np.log(2 * np.pi * self.variances_)
             - 0.5 * (z[..., None] - self.means_) ** 2 / self.variances_
-        )  # type: ignore[operator]
+        )
         m = lp.max(axis=-1, keepdims=True)
         p = np.exp(lp - m)
         return p[..., 0] / p.sum(axis=-1)
 
     def params(self) -> MixtureParams:
         return MixtureParams(
-            weights=tuple(self.weights_.tolist()),  # type: ignore[arg-type]
-            means=tuple(self.means_.tolist()),  # type: ignore[arg-type]
-            variances=tuple(self.variances_.tolist()),  # type: ignore[arg-type]
+            weights=tuple(self.weights_.tolist()),
+            means=tuple(self.means_.tolist()),
+            variances=tuple(self.variances_.tolist()),
         )
 
     @classmethod
@@ -195,7 +202,9 @@ class IBMMDetector(VelocityDetector):
 
     def _retune(self) -> None:
         p = self.params
-        self._fallback = max(p.fallback_threshold, p.noise_factor * self.noise_sigma)  # type: ignore[operator]
+        sigma = self.noise_sigma
+        assert sigma is not None  # retuned only once the noise estimate exists
+        self._fallback = max(p.fallback_threshold, p.noise_factor * sigma)
 
     def _try_fit(self) -> None:
         """Fit the calibration stretch; accept only a mixture that separates fixations from saccades.

@@ -73,7 +73,9 @@ class IDTDetector(StreamingDetector):
         self._lx = self._ly = 0.0
 
     def _retune(self) -> None:
-        self._thr = max(self.params.threshold, self.params.noise_factor * self.noise_sigma)  # type: ignore[operator]
+        sigma = self.noise_sigma
+        assert sigma is not None  # retuned only once the noise estimate exists
+        self._thr = max(self.params.threshold, self.params.noise_factor * sigma)
 
     def _smoothing_window(self) -> int:
         if self.params.smoothing_ms <= 0.0:

@@ -260,7 +260,9 @@ class IVTDetector(VelocityDetector):
     def _retune(self) -> None:
         """Thresholds = configured × max(1, λ·σ̂ / threshold)."""
         p = self.params
-        self.scale = max(1.0, p.noise_factor * self.noise_sigma / p.threshold)  # type: ignore[operator]
+        sigma = self.noise_sigma
+        assert sigma is not None  # retuned only once the noise estimate exists
+        self.scale = max(1.0, p.noise_factor * sigma / p.threshold)
         self._thr = p.threshold * self.scale
         self._sac_thr = p.saccade_peak * self.scale
         self._pso_thr = p.pso_threshold * self.scale

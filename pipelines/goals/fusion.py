@@ -171,13 +171,13 @@ def fuse_traces(
             out.append((0.0, core.probabilities()))
             initial = False
         if kind == 0:
-            p = core.update_fixation(
+            fused = core.update_fixation(
                 FixationEvidence(id=payload, group="goal:" + goals[0], goal=goals[0], duration_ms=0)
             )
         else:
-            p = core.update_model(name, goals, payload)
-        if p is not None and not initial:
-            out.append((t, p))
+            fused = core.update_model(name, goals, payload)
+        if fused is not None and not initial:
+            out.append((t, fused))
     if initial:
         out.append((0.0, core.probabilities()))
     return out

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import contextlib
 import logging
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from gazeserve.pipelines.goals.forward import EMISSION_FLOOR, floor_emissions
@@ -57,7 +58,8 @@ class FittedHMM:
 
     @classmethod
     def from_dict(cls, d: dict[str, object] | object) -> FittedHMM:
-        g = d.get if isinstance(d, dict) else lambda k, default=None: getattr(d, k, default)
+        # the values are whatever the dict or object holds; the constructors below convert them
+        g: Callable[..., Any] = d.get if isinstance(d, dict) else lambda k, default=None: getattr(d, k, default)
         return cls(
             startprob=np.asarray(g("startprob"), dtype=float),
             transmat=np.asarray(g("transmat"), dtype=float),

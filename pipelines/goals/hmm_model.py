@@ -22,7 +22,7 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from gazeserve.pipelines.goals import model_file
@@ -88,6 +88,9 @@ class HMMGoalEstimator(GoalEstimator):
 
     #: the ``model`` field of the model file
     MODEL: ClassVar[str] = ""
+    #: learned state, set by ``fit`` or a model file (``n_trials_`` last: see ``_check_fitted``)
+    goals_: Sequence[str]
+    n_trials_: int
 
     def __init__(
         self,
@@ -154,11 +157,12 @@ class HMMGoalEstimator(GoalEstimator):
     def to_model_file(self, **training: Any) -> model_file.ModelFile:
         self._check_fitted()
         return model_file.ModelFile(
-            model=self.MODEL,
+            # a fitted estimator is a subclass, whose MODEL is one of the model-file kinds
+            model=cast(model_file.ModelKind, self.MODEL),
             goals=list(self.goals_),
             alphabet=self._alphabet_symbols(),
             params=self.model_params(),
-            hmms=[h.to_dict() for h in self._fitted_hmms()],
+            hmms=[model_file.HMMParams.model_validate(h.to_dict()) for h in self._fitted_hmms()],
             training={"n_trials": self.n_trials_, **training},
         )
 

@@ -24,16 +24,20 @@ import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Final, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-FORMAT = "gazeserve.goal-model"
+FORMAT: Final = "gazeserve.goal-model"
 VERSION = 1
 
 
 class ModelFileError(ValueError):
     """A model file that cannot be read or does not fit the scene; the message says why."""
+
+
+#: the kinds of model a model file can hold (its ``model`` field)
+ModelKind = Literal["sequential-hmm", "one-vs-rest-hmm"]
 
 
 class HMMParams(BaseModel):
@@ -67,7 +71,7 @@ class ModelFile(BaseModel):
     model_config = ConfigDict(extra="forbid")
     format: Literal["gazeserve.goal-model"] = FORMAT
     version: int = VERSION
-    model: Literal["sequential-hmm", "one-vs-rest-hmm"]
+    model: ModelKind
     goals: list[str]
     alphabet: list[str]
     params: dict[str, Any] = Field(default_factory=dict)
