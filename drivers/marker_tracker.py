@@ -59,7 +59,7 @@ class _NewestFrame:
         self._cap = cap
         self._stop = stop
         self._cond = threading.Condition()
-        self._frame: object | None = None
+        self._frame: cv2.typing.MatLike | None = None
         self._t = 0.0
         self._fresh = False
         self._ok = True
@@ -79,7 +79,7 @@ class _NewestFrame:
                 if not self._ok:
                     return
 
-    def take(self) -> tuple[bool, object | None, float]:
+    def take(self) -> tuple[bool, cv2.typing.MatLike | None, float]:
         """The newest unprocessed frame; (False, None, t) once the source ended or we are stopping."""
         with self._cond:
             while not (self._fresh or self._stop.is_set() or not self._thread.is_alive()):
@@ -155,6 +155,7 @@ class MarkerTracker(Component):
             # than the camera, and a pose read "now" would show where the arm was seconds ago.
             newest = None if is_file else _NewestFrame(cap, stop)
             self._newest = newest
+            frame: cv2.typing.MatLike | None
             try:
                 while not stop.is_set():
                     if newest is None:
@@ -227,8 +228,8 @@ class MarkerTracker(Component):
                 if r and math.dist(r[-1][1], (st.ee_x_mm, st.ee_y_mm)) < 5.0:
                     continue  # one pair per place
                 self.vision.add_reference(obs.plane_hit_mm, (st.ee_x_mm, st.ee_y_mm))
-                if self.vision.refit_parallax():
-                    ctx.event("parallax_calibrated", f"{len(r)} robot positions", k=self.vision.parallax.k)
+                if self.vision.refit_parallax() and (parallax := self.vision.parallax) is not None:
+                    ctx.event("parallax_calibrated", f"{len(r)} robot positions", k=parallax.k)
 
         try:
             while True:

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -230,7 +230,8 @@ class GeometryConfig(BaseModel):
     base_x_mm: float = DEFAULT_GEOMETRY.base_x_mm
     base_y_mm: float = DEFAULT_GEOMETRY.base_y_mm
     offsets_deg: tuple[float, float] = DEFAULT_GEOMETRY.offsets_deg
-    signs: tuple[Literal[1, -1], Literal[1, -1]] = DEFAULT_GEOMETRY.signs
+    # ScaraGeometry checks its signs are ±1 on construction, so the default's are
+    signs: tuple[Literal[1, -1], Literal[1, -1]] = cast(tuple[Literal[1, -1], Literal[1, -1]], DEFAULT_GEOMETRY.signs)
     limits_deg: tuple[tuple[float, float], tuple[float, float]] = DEFAULT_GEOMETRY.limits_deg
 
     def build(self) -> ScaraGeometry:

@@ -21,7 +21,7 @@ import itertools
 import json
 import math
 import time
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, cast
 
 from gazeserve.drivers.clock_sync import OneWayClockSync
 from gazeserve.drivers.link import DriverConfig, LinkDriver, LinkLost, clock_metrics, connected
@@ -268,6 +268,8 @@ class TobiiGlasses3(LinkDriver):
                 return
             self._held = None
             for s in held:
-                ctx.publish(topic, s.model_copy(update={"t": self.clock.to_host(s.t_device)}))  # type: ignore[arg-type]
+                # held samples are the ones built above, each with its device time
+                t_device = cast(float, s.t_device)
+                ctx.publish(topic, s.model_copy(update={"t": self.clock.to_host(t_device)}))
             return
         ctx.publish(topic, sample)

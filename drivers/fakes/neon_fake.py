@@ -101,7 +101,9 @@ class NeonRecording:
         eye = np.zeros((t.shape[0], 20), dtype=np.float32)
         if (folder / "eye_state ps1.raw").exists():
             te, es = _stream(folder, "eye_state")
-            arr = np.stack([es[n] for n in es.dtype.names], axis=1).astype(np.float32)
+            names = es.dtype.names
+            assert names is not None  # a .raw stream is read as a structured array
+            arr = np.stack([es[n] for n in names], axis=1).astype(np.float32)
             idx = np.clip(np.searchsorted(te, t), 0, te.shape[0] - 1)
             eye[:, : arr.shape[1]] = arr[idx]
         events: list[tuple[int, int, Any]] = []
