@@ -392,7 +392,8 @@ class Bus:
                     data = msgpack.unpackb(query.payload.to_bytes(), raw=False)
                     request = data if isinstance(data, dict) else None
                 else:
-                    request = dict(query.parameters)
+                    # zenoh's stub types Parameters.__iter__ as returning a list, not an iterator of pairs.
+                    request = dict(query.parameters)  # type: ignore[call-overload]
             except Exception:
                 request = None
             asyncio.run_coroutine_threadsafe(self._answer(query, full, handler, request), loop)
@@ -441,7 +442,9 @@ class Bus:
                 if reply.ok is not None:
                     out.append(msgpack.unpackb(reply.ok.payload.to_bytes(), raw=False))
                 else:
-                    out.append({"error": msgpack.unpackb(reply.err.payload.to_bytes(), raw=False)})
+                    err = reply.err
+                    assert err is not None  # a zenoh reply is either ok or err
+                    out.append({"error": msgpack.unpackb(err.payload.to_bytes(), raw=False)})
             return out
 
         return await asyncio.to_thread(run)

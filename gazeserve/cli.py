@@ -202,7 +202,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="benchmarks (bus, fixations, goals, led-task, …)")
     bsub = p.add_subparsers(dest="bench", metavar="BENCH")
     _add_module_commands(bsub, "gazeserve.bench")
-    p.set_defaults(func=lambda a: (p.print_help(), 1)[1])
+    bench_parser = p
+
+    def bench_help(args: argparse.Namespace) -> int:
+        bench_parser.print_help()
+        return 1
+
+    p.set_defaults(func=bench_help)
 
     _add_module_commands(sub, "gazeserve.commands")
     return parser

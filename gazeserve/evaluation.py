@@ -58,7 +58,7 @@ class TrialResult:
     def correct(self) -> bool:
         return correct(self.final, self.true_index)
 
-    def p_true_at(self, taus: Sequence[float]) -> np.ndarray:
+    def p_true_at(self, taus: Sequence[float] | np.ndarray) -> np.ndarray:
         times = np.array([t for t, _ in self.trace])
         idx = np.searchsorted(times, np.asarray(taus, dtype=float), side="right") - 1
         idx = np.clip(idx, 0, len(self.trace) - 1)

@@ -234,7 +234,7 @@ def _pose_xy_mm(m: Any) -> tuple[float, float]:
 def read_harmonic_trial(info: HarmonicTrialInfo, labels: HarmonicLabelMap | None = None) -> TrialRecord:
     lm = labels or HarmonicLabelMap()
     d = info.path
-    fixations = []
+    fixations: list[FixationRecord] = []
     for row in _csv_rows(d / "processed" / "fixations.csv"):
         s, dur, lab = _float(row.get("start_timestamp")), _float(row.get("duration")), row.get("label", "")
         if not (math.isfinite(s) and math.isfinite(dur)) or s < 0:

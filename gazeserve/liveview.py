@@ -7,11 +7,12 @@ from __future__ import annotations
 import sys
 import time
 from collections import deque
-from typing import TextIO
+from typing import Any, TextIO
 
 from pydantic import Field
 
 from gazeserve import topics
+from gazeserve.bus import Subscription
 from gazeserve.component import Component, ComponentConfig, Context
 from gazeserve.messages import Event, GoalProbabilities, GoalQueueState, RobotState
 
@@ -95,7 +96,7 @@ class LiveView(Component):
         q_sub = ctx.subscribe(topics.goal_queue(), maxsize=16)
         r_sub = ctx.subscribe(topics.robot_state("*"), maxsize=256)
         ev_sub = ctx.subscribe(topics.event(), maxsize=64)
-        streams = {
+        streams: dict[str, Subscription[Any]] = {
             "gaze": ctx.subscribe(topics.gaze("*"), maxsize=1024),
             "fixation": ctx.subscribe(topics.fixation("*"), maxsize=256),
             "input": ctx.subscribe(topics.operator_input("*"), maxsize=512),

@@ -257,7 +257,7 @@ def _read_tobii_g3(p: Path) -> GazeRecording:
                 x.append(math.nan)
                 y.append(math.nan)
             v3 = data.get("gaze3d")
-            g3.append(tuple(float(c) for c in v3) if isinstance(v3, list) and len(v3) == 3 else nan3)  # type: ignore[misc]
+            g3.append((float(v3[0]), float(v3[1]), float(v3[2])) if isinstance(v3, list) and len(v3) == 3 else nan3)
             pdl.append(float((data.get("eyeleft") or {}).get("pupildiameter", math.nan)))
             pdr.append(float((data.get("eyeright") or {}).get("pupildiameter", math.nan)))
     if not t:

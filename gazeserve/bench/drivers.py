@@ -23,7 +23,7 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 HELP = "eye-tracker drivers vs their fakes: samples lost, rate, host-time error, reconnect time"
 
@@ -45,7 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _setup(name: str, data: Path) -> tuple[Any, Any]:
     """(fake, driver factory) for one driver."""
-    link = dict(reconnect_initial_s=0.05, deadline_s=0.2, connect_timeout_s=0.3, health_period_s=0.5)
+    link: dict[str, Any] = dict(reconnect_initial_s=0.05, deadline_s=0.2, connect_timeout_s=0.3, health_period_s=0.5)
     if name == "pupil-core":
         from gazeserve.drivers.fakes.pupil_remote_fake import PupilRemoteFake, datums_from_recording
         from gazeserve.drivers.pupil_core import PupilCore, PupilCoreConfig
@@ -119,10 +119,11 @@ async def _bench_one(name: str, data: Path, seconds: float) -> dict[str, Any]:
                     got.append(await asyncio.wait_for(sub.recv(), left))
                 except TimeoutError:
                     break
-            t_dev = [s.t_device for s in got]
+            # every driver benched here stamps each sample with its device time
+            t_dev = [cast(float, s.t_device) for s in got]
             truth = Truth(fake.truth)
             sent = truth.sent_between(t_dev[0], t_dev[-1])
-            dues = [truth.due_of(s.t_device) for s in got]
+            dues = [truth.due_of(td) for td in t_dev]
             err_ms = np.array([abs(s.t - d) * 1e3 for s, d in zip(got, dues, strict=True) if d is not None])
             span = got[-1].t - got[0].t
             out: dict[str, Any] = {
@@ -151,8 +152,8 @@ async def _bench_one(name: str, data: Path, seconds: float) -> dict[str, Any]:
                     if back_samples is None and sub.get_nowait() is not None:
                         back_samples = time.monotonic() - t_restart
                         continue
-                    if back_health is None and (h := health.get_nowait()) is not None:
-                        if h.status == "ok" and "reconnected" in h.detail:
+                    if back_health is None and (hb := health.get_nowait()) is not None:
+                        if hb.status == "ok" and "reconnected" in hb.detail:
                             back_health = time.monotonic() - t_restart
                         continue
                     await asyncio.sleep(0.001)

@@ -23,7 +23,10 @@ import argparse
 import json
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from gazeserve.pipelines.fixations.component import Method
 
 HELP = "fixation detectors: kappa vs expert labels (lookAtPoint_EL), samples/s, batch time, Neon agreement"
 
@@ -44,7 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loo", action="store_true", help="leave-one-recording-out check of the I-VT threshold")
 
 
-DETECTORS: dict[str, tuple[str, dict[str, Any]]] = {
+DETECTORS: dict[str, tuple[Method, dict[str, Any]]] = {
     "ivt": ("ivt", {}),
     "idt": ("idt", {}),
     "idt-angular": ("idt", {"dispersion": "angular"}),
@@ -52,7 +55,7 @@ DETECTORS: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
-def _params(method: str, overrides: dict[str, Any]) -> Any:
+def _params(method: Method, overrides: dict[str, Any]) -> Any:
     from gazeserve.pipelines.fixations.ibmm import IBMMParams
     from gazeserve.pipelines.fixations.idt import IDTParams
     from gazeserve.pipelines.fixations.ivt import IVTParams
@@ -65,7 +68,7 @@ def lookatpoint_files(data: Path) -> list[Path]:
     return [f for f in files if not f.stem.endswith("_S3")]
 
 
-def kappas(recordings: list[Any], method: str, params: Any) -> tuple[float, list[float]]:
+def kappas(recordings: list[Any], method: Method, params: Any) -> tuple[float, list[float]]:
     """Pooled and per-recording kappa of ``method`` with ``params`` on labelled recordings."""
     import numpy as np
     from sklearn.metrics import cohen_kappa_score
@@ -74,14 +77,14 @@ def kappas(recordings: list[Any], method: str, params: Any) -> tuple[float, list
 
     preds, truth = [], []
     for rec in recordings:
-        fx = detect(rec, method, params)  # type: ignore[arg-type]
+        fx = detect(rec, method, params)
         preds.append(fixation_mask(rec.t, fx))
         truth.append(rec.labels == 1)
     per = [float(cohen_kappa_score(t, p)) for t, p in zip(truth, preds, strict=True)]
     return float(cohen_kappa_score(np.concatenate(truth), np.concatenate(preds))), per
 
 
-def neon_agreement(folder: Path, method: str, params: Any) -> dict[str, float]:
+def neon_agreement(folder: Path, method: Method, params: Any) -> dict[str, float]:
     import numpy as np
 
     from gazeserve.pipelines.fixations.batch import detect
@@ -89,7 +92,7 @@ def neon_agreement(folder: Path, method: str, params: Any) -> dict[str, float]:
 
     rec = read_gaze_recording(folder)
     neon = read_neon_fixations(folder)
-    ours = detect(rec, method, params)  # type: ignore[arg-type]
+    ours = detect(rec, method, params)
     os_ = np.array([f.start_s for f in ours])
     oe = np.array([f.end_s for f in ours])
     diffs = []
@@ -113,11 +116,11 @@ def neon_agreement(folder: Path, method: str, params: Any) -> dict[str, float]:
     }
 
 
-def speed(rec: Any, method: str, params: Any) -> dict[str, float]:
+def speed(rec: Any, method: Method, params: Any) -> dict[str, float]:
     from gazeserve.pipelines.fixations.component import make_detector
 
     t, x, y, c = rec.t.tolist(), rec.x.tolist(), rec.y.tolist(), rec.confidence.tolist()
-    det = make_detector(method, rec.space, **{method: params})  # type: ignore[arg-type]
+    det = make_detector(method, rec.space, **{method: params})
     upd = det.update
     t0 = time.perf_counter()
     for i in range(len(t)):
@@ -126,7 +129,7 @@ def speed(rec: Any, method: str, params: Any) -> dict[str, float]:
     stream_s = time.perf_counter() - t0
     best = float("inf")
     for _ in range(3):
-        det = make_detector(method, rec.space, **{method: params})  # type: ignore[arg-type]
+        det = make_detector(method, rec.space, **{method: params})
         t0 = time.perf_counter()
         det.run_arrays(rec.t, rec.x, rec.y, rec.confidence)
         best = min(best, time.perf_counter() - t0)

@@ -101,6 +101,7 @@ def run_trial(seed: int, assist: bool, dt: float = 0.01, max_trial_s: float = 60
     from gazeserve.pipelines.fixations.component import fixation_message
     from gazeserve.pipelines.goal_queue import GoalQueueCore
     from gazeserve.pipelines.motion_controller import MotionControllerConfig, MotionControllerCore
+    from gazeserve.sim.tasks import LedTask
     from gazeserve.sim.world import SimWorld, WorldConfig
 
     world = SimWorld(WorldConfig(task="led", max_trial_s=max_trial_s))
@@ -112,6 +113,7 @@ def run_trial(seed: int, assist: bool, dt: float = 0.01, max_trial_s: float = 60
     queue = GoalQueueCore()
     queue.set_scene(obs.scene.goals)
     ctrl = MotionControllerCore(MotionControllerConfig(robot=world.config.robot), obs.scene.goals)
+    assert isinstance(world.task, LedTask)  # WorldConfig(task="led")
     res = TrialResult(seed, assist, False, None, [], list(world.task.lit))
     path: list[tuple[float, float, bool]] = []  # (t, distance moved in the step, arm attached)
     ee_prev = (obs.ee.x_mm, obs.ee.y_mm)
@@ -123,7 +125,7 @@ def run_trial(seed: int, assist: bool, dt: float = 0.01, max_trial_s: float = 60
         """Follow the queue's current goal: was it acted on (committed or reached) or withdrawn?"""
         if cur and (queue.current != cur[0] or queue.current_since != cur[1]):
             cur[3] = cur[3] or cur[0] in queue.reached
-            res.currents.append(tuple(cur))  # type: ignore[arg-type]
+            res.currents.append(tuple(cur))
             cur.clear()
         if not cur and queue.current is not None:
             cur.extend([queue.current, queue.current_since, world.operator.current_goal, False])
@@ -141,7 +143,8 @@ def run_trial(seed: int, assist: bool, dt: float = 0.01, max_trial_s: float = 60
                 fx = fixation_message(ev, t=s.t, device=device, space="visual_deg")
                 lf = label_fixation(fx, obs.scene, obs.robot.keypoints)
                 before = set(queue.queued) | {queue.current}
-                if queue.on_fixation(lf) and lf.goal not in before:
+                # on_fixation is False for a fixation on no goal, so lf.goal is set when it is True
+                if queue.on_fixation(lf) and lf.goal is not None and lf.goal not in before:
                     res.queued.append(_Queued(lf.goal, s.t, world.operator.current_goal))
                 track(s.t)
         queue.set_scene(obs.scene.goals)
@@ -183,7 +186,7 @@ def run_trial(seed: int, assist: bool, dt: float = 0.01, max_trial_s: float = 60
     track(world.t)
     if cur:
         cur[3] = cur[3] or cur[0] in queue.reached
-        res.currents.append(tuple(cur))  # type: ignore[arg-type]
+        res.currents.append(tuple(cur))
     stats = world.stats()
     res.completed = stats.completed
     res.completion_time_s = stats.completion_time_s
@@ -221,12 +224,12 @@ def run_bench(trials: int = 20, seed: int = 0, dt: float = 0.01, max_trial_s: fl
     results = {a: [run_trial(seed + i, a, dt, max_trial_s) for i in range(trials)] for a in (False, True)}
     wall = time.perf_counter() - t0
     both = [
-        (n, a)
+        (n.completion_time_s, a.completion_time_s)
         for n, a in zip(results[False], results[True], strict=True)
         if n.completion_time_s is not None and a.completion_time_s is not None
     ]
-    t_no = [n.completion_time_s for n, _ in both]
-    t_as = [a.completion_time_s for _, a in both]
+    t_no = [n for n, _ in both]
+    t_as = [a for _, a in both]
     shares = [s for r in results[True] for s in r.move_robot_share]
     lat = [x for r in results[True] + results[False] for x in r.latencies_s]
     lat_assist = [x for r in results[True] for x in r.latencies_s]

@@ -59,7 +59,12 @@ def build_params(args: argparse.Namespace):
     from gazeserve.pipelines.fixations.idt import IDTParams
     from gazeserve.pipelines.fixations.ivt import IVTParams
 
-    cls = {"ivt": IVTParams, "idt": IDTParams, "ibmm": IBMMParams}[args.method]
+    kinds: dict[str, type[IVTParams | IDTParams | IBMMParams]] = {
+        "ivt": IVTParams,
+        "idt": IDTParams,
+        "ibmm": IBMMParams,
+    }
+    cls = kinds[args.method]
     data: dict = json.loads(args.params) if args.params else {}
     if not isinstance(data, dict):
         raise ValueError("--params must be a JSON object")

@@ -66,18 +66,18 @@ def _fake_and_driver(args: argparse.Namespace) -> tuple[Any, Any]:
                 (float(t), {"gaze2d": [float(x), 1.0 - float(y)]} if c > 0 else {})
                 for t, x, y, c in zip(rec.t, rec.x, rec.y, rec.confidence, strict=True)
             ]
-        fake = TobiiG3Fake(lines, speed=args.speed, loop=args.loop)
-        return fake, lambda: TobiiGlasses3(
-            TobiiGlasses3Config(host="127.0.0.1", port=fake.port, device=args.device or "tobii")
+        tobii_fake = TobiiG3Fake(lines, speed=args.speed, loop=args.loop)
+        return tobii_fake, lambda: TobiiGlasses3(
+            TobiiGlasses3Config(host="127.0.0.1", port=tobii_fake.port, device=args.device or "tobii")
         )
     if kind == "pupil":
         from gazeserve.drivers.fakes.pupil_remote_fake import PupilRemoteFake, datums_from_recording
         from gazeserve.drivers.pupil_core import PupilCore, PupilCoreConfig
 
         rec = read_gaze_recording(path, fmt=fmt)
-        fake = PupilRemoteFake(datums_from_recording(rec, rate_hz=200.0), speed=args.speed, loop=args.loop)
-        return fake, lambda: PupilCore(
-            PupilCoreConfig(host="127.0.0.1", port=fake.req_port, device=args.device or "pupil")
+        pupil_fake = PupilRemoteFake(datums_from_recording(rec, rate_hz=200.0), speed=args.speed, loop=args.loop)
+        return pupil_fake, lambda: PupilCore(
+            PupilCoreConfig(host="127.0.0.1", port=pupil_fake.req_port, device=args.device or "pupil")
         )
     from gazeserve.drivers.fakes.neon_fake import NeonFake, NeonRecording
     from gazeserve.drivers.pupil_neon import PupilNeon, PupilNeonConfig

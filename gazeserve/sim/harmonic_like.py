@@ -21,7 +21,7 @@ import tomllib
 from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -261,7 +261,11 @@ def to_messages(trial: TrialRecord, t0: float = 0.0, device: str = "sim") -> lis
 
     msgs: list[tuple[float, int, Any]] = []
     for f in trial.fixations:
-        for status, t_end in (("open", f.start_s + min(0.1, f.duration_ms / 1000.0)), ("closed", f.end_s)):
+        phases: tuple[tuple[Literal["open", "closed"], float], ...] = (
+            ("open", f.start_s + min(0.1, f.duration_ms / 1000.0)),
+            ("closed", f.end_s),
+        )
+        for status, t_end in phases:
             fix = Fixation(
                 t=t0 + t_end,
                 device=device,
