@@ -265,8 +265,8 @@ async def first_failure(*aws: Awaitable[None]) -> None:
     try:
         done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
         for t in done:
-            if not t.cancelled() and t.exception() is not None:
-                raise t.exception()  # type: ignore[misc]
+            if not t.cancelled() and (exc := t.exception()) is not None:
+                raise exc
     finally:
         for t in tasks:
             t.cancel()

@@ -101,11 +101,12 @@ class MarkerTracker(Component):
     """Top-camera tracker of the end-effector's colour marker (AprilTag-calibrated plane)."""
 
     Config = MarkerTrackerConfig
+    config: MarkerTrackerConfig
     summary = "Camera marker tracker: AprilTag plane homography + HSV marker, parallax-corrected, mm"
 
     def __init__(self, config: MarkerTrackerConfig | None = None) -> None:
         super().__init__(config)
-        self.cfg: MarkerTrackerConfig = self.config  # type: ignore[assignment]
+        self.cfg: MarkerTrackerConfig = self.config
         self.vision = MarkerVision(self.cfg.vision)
         self.status = "starting"
         self.detail = ""

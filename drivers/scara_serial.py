@@ -170,11 +170,12 @@ class ScaraSerial(Component):
     """SCARA servo board over pyserial: attach/move/detach with deadmen, rate limit and reconnect."""
 
     Config = ScaraSerialConfig
+    config: ScaraSerialConfig
     summary = "SCARA servo microcontroller over serial (line protocol, deadman, reconnect)"
 
     def __init__(self, config: ScaraSerialConfig | None = None) -> None:
         super().__init__(config)
-        self.cfg: ScaraSerialConfig = self.config  # type: ignore[assignment]
+        self.cfg: ScaraSerialConfig = self.config
         self.geom = self.cfg.geometry.build()
         self.link: SerialLink | None = None
         self.parser = FrameParser(verbs=dict(BOARD_VERBS))

@@ -189,11 +189,12 @@ class SimCamera(Component):
     """Simulated top camera over HTTP MJPEG: tags and the arm's colour marker, for ``marker-tracker``."""
 
     Config = SimCameraConfig
+    config: SimCameraConfig
     summary = "simulated top camera (AprilTags + the arm's colour marker) served as MJPEG over HTTP"
 
     def __init__(self, config: SimCameraConfig | None = None) -> None:
         super().__init__(config)
-        self.cfg: SimCameraConfig = self.config  # type: ignore[assignment]
+        self.cfg: SimCameraConfig = self.config
         self.marker_hidden = False
         #: The bound port once serving (the configured one, or the OS's pick for port 0).
         self.port: int | None = None

@@ -38,10 +38,11 @@ class SimOperator(Component):
     """Simulated operator: gaze at the tracker rate and joystick axes, driven by the scene."""
 
     Config = SimOperatorConfig
+    config: SimOperatorConfig
     summary = "simulated operator: seeded gaze (fixations, saccades, pursuit, blinks) and joystick"
 
     async def run(self, ctx: Context) -> None:
-        cfg: SimOperatorConfig = self.config  # type: ignore[assignment]
+        cfg: SimOperatorConfig = self.config
         op_cfg = cfg.operator.model_copy(update={"device": cfg.device})
         model = OperatorModel(op_cfg, seed=cfg.seed)
         gaze_topic = topics.gaze(cfg.device)

@@ -31,10 +31,11 @@ class SimScara(Component):
     """Simulated SCARA arm: servo physics, passive guidance by the operator, deadman, e-stop."""
 
     Config = SimScaraConfig
+    config: SimScaraConfig
     summary = "simulated 2-DOF SCARA arm (servo speed, joint limits, deadman, e-stop)"
 
     async def run(self, ctx: Context) -> None:
-        cfg: SimScaraConfig = self.config  # type: ignore[assignment]
+        cfg: SimScaraConfig = self.config
         arm = ArmModel(cfg.arm)
         arm.reset(ctx.now())
         cmd_sub = ctx.subscribe(topics.motion_command(cfg.robot), maxsize=64)

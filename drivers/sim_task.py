@@ -39,10 +39,11 @@ class SimTask(Component):
     """Simulated task: scenes, progress and per-trial statistics as events."""
 
     Config = SimTaskConfig
+    config: SimTaskConfig
     summary = "simulated task: thesis LED task or HARMONIC-like morsel reach, trials back to back"
 
     async def run(self, ctx: Context) -> None:
-        cfg: SimTaskConfig = self.config  # type: ignore[assignment]
+        cfg: SimTaskConfig = self.config
         task = make_task(cfg.task, cfg.led, cfg.harmonic)
         ee_sub = ctx.subscribe(topics.end_effector("*"), maxsize=8)
         rs_sub = ctx.subscribe(topics.robot_state("*"), maxsize=8)

@@ -176,7 +176,7 @@ def cross_val_traces(
     missing = [trials[j].trial_id for j, tr in enumerate(out) if tr is None]
     if missing:
         raise ValueError(f"folds did not cover trials {missing[:5]}")
-    return out  # type: ignore[return-value]
+    return [tr for tr in out if tr is not None]  # all of them, checked above
 
 
 def glance_times(trial: TrialRecord) -> list[float]:

@@ -190,7 +190,11 @@ def trial_info(trial_dir: Path) -> HarmonicTrialInfo:
         mode=mode,
         stated_goal=int(stated) if isinstance(stated, int | float) and not isinstance(stated, bool) else None,
         goal_success=bool(morsel.get("goal_success", False)),
-        present=tuple(morsel.get(f"morsel{k}") is not None for k in range(3)),  # type: ignore[arg-type]
+        present=(
+            morsel.get("morsel0") is not None,
+            morsel.get("morsel1") is not None,
+            morsel.get("morsel2") is not None,
+        ),
         has_fixations=fix.is_file() and fix.stat().st_size > 0,
     )
 
@@ -398,7 +402,8 @@ def load_trials(
         return trials, f"Recorded trials from `{recording}` ({len(trials)} trials)."
     from gazeserve.sim.harmonic_like import generate
 
-    trials = generate(int(sim), seed=seed)  # type: ignore[arg-type]
+    assert sim is not None  # exactly one source was given, and it is not the other two
+    trials = generate(int(sim), seed=seed)
     parts = len({t.participant for t in trials})
     return trials, (
         f"**Simulated data**: {len(trials)} HARMONIC-like trials from {parts} simulated participants "

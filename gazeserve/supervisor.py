@@ -299,8 +299,9 @@ class Supervisor:
                 log.error("event loop stalled for %.2f s in %s", stalled, name)
             if rt is not None and stalled >= rt.lease_s and rt.restart_requested is None:
                 rt.restart_requested = f"blocked the event loop for {stalled:.2f} s (lease {rt.lease_s:.2f} s)"
-                if self._prev_sigusr1 is not None:
-                    signal.pthread_kill(self._main_thread, signal.SIGUSR1)  # type: ignore[arg-type]
+                # the main thread is running, so its ident is set
+                if self._prev_sigusr1 is not None and self._main_thread is not None:
+                    signal.pthread_kill(self._main_thread, signal.SIGUSR1)
 
     def _on_sigusr1(self, signum: int, frame: Any) -> None:
         # Runs on the main thread between bytecodes of whatever holds the loop. Raise only when that

@@ -333,11 +333,12 @@ class GoalQueue(Component):
     """Goal queue: potential goals from labeled fixations (and goal probabilities) → ``goal/queue``."""
 
     Config = GoalQueueConfig
+    config: GoalQueueConfig
     summary = "LED-task goal queue (thesis Alg. 1/3): fixations/probabilities → current, queued, reached goals"
 
     def __init__(self, config: GoalQueueConfig | None = None) -> None:
         super().__init__(config)
-        self.cfg: GoalQueueConfig = self.config  # type: ignore[assignment]
+        self.cfg: GoalQueueConfig = self.config
         self.core = GoalQueueCore(
             reach_mm=self.cfg.reach_mm,
             policy=self.cfg.policy,

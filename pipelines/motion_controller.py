@@ -193,13 +193,15 @@ class MotionControllerCore:
     def _event(self, name: str, detail: str, data: dict[str, object]) -> None:
         self.events.append(ControllerEvent(name, detail, data))
 
-    def _cmd(self, now: float, mode: str, joints: tuple[float, float] | None = None) -> MotionCommand:
+    def _cmd(
+        self, now: float, mode: Literal["attach", "move", "hold", "detach"], joints: tuple[float, float] | None = None
+    ) -> MotionCommand:
         self.seq += 1
         sp = self.setpoint
         return MotionCommand(
             t=now,
             robot=self.cfg.robot,
-            mode=mode,  # type: ignore[arg-type]
+            mode=mode,
             seq=self.seq,
             valid_until=now + self.cfg.command_ttl_s,
             joints_deg=list(joints) if joints is not None else None,
@@ -390,11 +392,12 @@ class MotionController(Component):
     """Motion controller: goal queue + end-effector + gaze → motion commands for one robot."""
 
     Config = MotionControllerConfig
+    config: MotionControllerConfig
     summary = "LED-task motion controller (thesis Alg. 3): attach without a jump, smooth moves, safety watchdogs"
 
     def __init__(self, config: MotionControllerConfig | None = None) -> None:
         super().__init__(config)
-        self.cfg: MotionControllerConfig = self.config  # type: ignore[assignment]
+        self.cfg: MotionControllerConfig = self.config
 
     async def run(self, ctx: Context) -> None:
         cfg = self.cfg

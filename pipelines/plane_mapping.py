@@ -124,7 +124,8 @@ def thesis_surface(width_mm: float = 404.0, height_mm: float = 280.0, y_offset_m
     def m(xn: float, yn: float) -> Point:
         return ((0.5 - xn) * width_mm, y_offset_mm + (1.0 - yn) * height_mm)
 
-    return Surface(name="led-surface", corners_mm=tuple(m(*c) for c in UNIT_CORNERS))  # type: ignore[arg-type]
+    a, b, c, d = (m(*k) for k in UNIT_CORNERS)
+    return Surface(name="led-surface", corners_mm=(a, b, c, d))
 
 
 class MarkerHomography:

@@ -676,7 +676,7 @@ class OperatorModel:
         if self._planning_until is not None and mix.planning_scan and others and goals_allowed:
             return "other_goal", others[int(self.rng.integers(len(others)))]
         robot_kps = sorted(self._per.kp1)
-        weights = {
+        weights: dict[TargetKind, float] = {
             "goal": mix.goal if current is not None else 0.0,
             "other_goal": mix.other_goal if others else 0.0,
             "end_effector": mix.end_effector,
@@ -687,7 +687,7 @@ class OperatorModel:
         w = np.array([weights[k] for k in kinds])
         if w.sum() <= 0:
             w = np.array([0.0, 0.0, 1.0, 0.0, 0.0])
-        kind: TargetKind = kinds[int(self.rng.choice(len(kinds), p=w / w.sum()))]  # type: ignore[assignment]
+        kind: TargetKind = kinds[int(self.rng.choice(len(kinds), p=w / w.sum()))]
         if kind == "goal":
             return kind, current
         if kind == "other_goal":
