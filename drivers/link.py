@@ -19,6 +19,7 @@ from gazeserve.drivers.clock_sync import RateEstimator
 from pydantic import Field
 
 from gazeserve.component import Component, ComponentConfig, Context
+from gazeserve.messages import HealthStatus
 
 __all__ = [
     "Backoff",
@@ -77,7 +78,7 @@ class LinkState:
     def __init__(self, endpoint: str) -> None:
         self.endpoint = endpoint
         self.connected = False
-        self.status = "starting"
+        self.status: HealthStatus = "starting"
         self.detail = f"connecting to {endpoint}"
         self.samples = 0
         self.dropouts = 0

@@ -24,7 +24,7 @@ from pydantic import Field
 
 from gazeserve import topics
 from gazeserve.component import Component, ComponentConfig, Context
-from gazeserve.messages import EndEffectorPose
+from gazeserve.messages import EndEffectorPose, HealthStatus
 
 __all__ = ["MarkerTracker", "MarkerTrackerConfig"]
 
@@ -108,7 +108,7 @@ class MarkerTracker(Component):
         super().__init__(config)
         self.cfg: MarkerTrackerConfig = self.config
         self.vision = MarkerVision(self.cfg.vision)
-        self.status = "starting"
+        self.status: HealthStatus = "starting"
         self.detail = ""
         self.ended = False
         self.frame_errors = 0

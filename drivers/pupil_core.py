@@ -32,7 +32,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import msgpack
 import zmq
@@ -44,7 +44,7 @@ from pydantic import Field, ValidationError
 
 from gazeserve import topics
 from gazeserve.component import Context
-from gazeserve.messages import Fixation, GazeSample
+from gazeserve.messages import Fixation, GazeSample, GazeSpace
 
 __all__ = ["FixationMerger", "MergedFixation", "PupilCore", "PupilCoreConfig"]
 
@@ -118,7 +118,7 @@ class FixationMerger:
         self.current: MergedFixation | None = None
         self._closed_ids: set[int] = set()
 
-    def add(self, datum: dict[str, Any], now: float) -> list[tuple[str, MergedFixation]]:
+    def add(self, datum: dict[str, Any], now: float) -> list[tuple[Literal["open", "closed"], MergedFixation]]:
         fid = datum["id"]
         ts = float(datum["timestamp"])
         end = ts + float(datum["duration"]) / 1000.0
@@ -132,7 +132,7 @@ class FixationMerger:
                 raise ValueError(f"fixation {fid} has a non-finite field")
         if fid in self._closed_ids:
             return []  # a late re-publication of a fixation already closed
-        out: list[tuple[str, MergedFixation]] = []
+        out: list[tuple[Literal["open", "closed"], MergedFixation]] = []
         cur = self.current
         if cur is not None and cur.id != fid:
             out.append(("closed", cur))
@@ -154,7 +154,7 @@ class FixationMerger:
         cur.last_seen = now
         return out
 
-    def expire(self, now: float) -> list[tuple[str, MergedFixation]]:
+    def expire(self, now: float) -> list[tuple[Literal["open", "closed"], MergedFixation]]:
         cur = self.current
         if cur is not None and now - cur.last_seen > self.close_after_s:
             self.current = None
@@ -346,7 +346,7 @@ class PupilCore(LinkDriver):
         )
         self._publish_gaze(ctx, sample)
 
-    def _sample(self, ts: float, x: float, y: float, conf: float, space: str, **fields: Any) -> GazeSample:
+    def _sample(self, ts: float, x: float, y: float, conf: float, space: GazeSpace, **fields: Any) -> GazeSample:
         """A gaze datum at Pupil time ``ts`` (s) as a :class:`GazeSample` in host time."""
         return GazeSample(
             t=self.clock.to_host(ts),
@@ -354,7 +354,7 @@ class PupilCore(LinkDriver):
             t_device=ts,
             x=x,
             y=y,
-            space=space,  # type: ignore[arg-type]
+            space=space,
             confidence=min(1.0, max(0.0, conf)),
             **fields,
         )
@@ -383,7 +383,7 @@ class PupilCore(LinkDriver):
             return None, None
         return sum(p[0] for p in pts) / len(pts), sum(p[1] for p in pts) / len(pts)
 
-    def _publish_fixation(self, ctx: Context, status: str, f: MergedFixation) -> None:
+    def _publish_fixation(self, ctx: Context, status: Literal["open", "closed"], f: MergedFixation) -> None:
         to_host = self.clock.to_host
         if status == "closed":
             self.state.fixations += 1
@@ -394,7 +394,7 @@ class PupilCore(LinkDriver):
                 t=time.monotonic(),
                 device=self.config.device,
                 id=f.id,
-                status=status,  # type: ignore[arg-type]
+                status=status,
                 start_t=to_host(f.start),
                 end_t=to_host(f.end),
                 x=f.x,

@@ -66,7 +66,7 @@ def sample_at(rec: GazeRecording, device: str, i: int, t_host: float) -> GazeSam
         t_device=float(rec.t[i]),
         x=x if ok else None,
         y=y if ok else None,
-        space=rec.space,  # type: ignore[arg-type]
+        space=rec.space,
         confidence=float(rec.confidence[i]) if ok else 0.0,
         **fields,
     )

@@ -44,6 +44,7 @@ from pydantic import Field, field_validator
 
 from gazeserve import topics
 from gazeserve.component import Component, ComponentConfig, Context
+from gazeserve.messages import HealthStatus
 
 __all__ = ["SimCamera", "SimCameraConfig", "encode_part", "stream_url"]
 
@@ -328,6 +329,7 @@ class SimCamera(Component):
                 if now - last_health >= 1.0:
                     span = now - last_health if last_health > 0 else 1.0
                     last_health = now
+                    status: HealthStatus
                     if not have_state:
                         status, detail = "degraded", f"no state from robot {cfg.robot!r} yet: marker not drawn"
                     else:

@@ -140,6 +140,7 @@ class _G3Connection:
             self._paths.pop(rid, None)
 
     def resolve(self, msg: dict[str, Any]) -> bool:
+        # a message without an id (None) or with one we did not send finds no future
         fut = self._pending.get(msg.get("id"))  # type: ignore[arg-type]
         if fut is None or fut.done():
             return False

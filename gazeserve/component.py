@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict
 
 from gazeserve import topics
 from gazeserve.bus import Bus, QueryHandler, Subscription
-from gazeserve.messages import Health, Message, Scene
+from gazeserve.messages import Health, HealthStatus, Message, Scene
 from gazeserve.topics import Topic
 
 M = TypeVar("M", bound=Message)
@@ -138,11 +138,11 @@ class Context:
     def event(self, name: str, detail: str = "", **data: Any) -> None:
         self.bus.emit_event(self.name, name, detail, data)
 
-    def health(self, status: str, detail: str = "", **metrics: float) -> None:
+    def health(self, status: HealthStatus, detail: str = "", **metrics: float) -> None:
         """Publish this component's :class:`Health`."""
         self.publish(
             topics.health(self.name),
-            Health(t=self.now(), component=self.name, status=status, detail=detail, metrics=metrics),  # type: ignore[arg-type]
+            Health(t=self.now(), component=self.name, status=status, detail=detail, metrics=metrics),
         )
 
     @contextlib.contextmanager

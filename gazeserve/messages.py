@@ -25,6 +25,7 @@ __all__ = [
     "GoalProbabilities",
     "GoalQueueState",
     "Health",
+    "HealthStatus",
     "LabeledFixation",
     "Message",
     "MotionCommand",
@@ -40,6 +41,9 @@ __all__ = [
 #: tracked surface (0..1); ``plane_mm``: the robot's work plane in millimetres; ``visual_deg``: visual
 #: angle in degrees relative to the screen or head centre.
 GazeSpace = Literal["scene_norm", "scene_px", "surface_norm", "plane_mm", "visual_deg"]
+
+#: a component's state, as :class:`Health` reports it
+HealthStatus = Literal["starting", "ok", "degraded", "error", "failed", "stopped"]
 
 
 class Message(BaseModel):
@@ -371,7 +375,7 @@ class Health(Message):
 
     KIND: ClassVar[str] = "health"
     component: str
-    status: Literal["starting", "ok", "degraded", "error", "failed", "stopped"]
+    status: HealthStatus
     detail: str = ""
     metrics: dict[str, float] = Field(default_factory=dict)
 

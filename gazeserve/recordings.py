@@ -29,7 +29,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import get_args
+from typing import cast, get_args
 
 import numpy as np
 
@@ -67,7 +67,7 @@ class GazeRecording:
     x: np.ndarray
     y: np.ndarray
     confidence: np.ndarray
-    space: str
+    space: GazeSpace
     rate_hz: float
     source: str
     labels: np.ndarray | None = None
@@ -116,7 +116,7 @@ def _finish(
     x: np.ndarray,
     y: np.ndarray,
     conf: np.ndarray,
-    space: str,
+    space: GazeSpace,
     labels: np.ndarray | None = None,
     extra: dict[str, np.ndarray] | None = None,
 ) -> GazeRecording:
@@ -190,7 +190,7 @@ def read_gaze_recording(path: str | Path, *, fmt: str | None = None, space: str 
         elif fmt == "neon":
             rec = _read_neon(p)
         else:
-            return _read_csv(p, space or "visual_deg")
+            return _read_csv(p, cast(GazeSpace, space or "visual_deg"))  # checked against GazeSpace above
     except RecordingError:
         raise
     except (OSError, ValueError, KeyError, TypeError, EOFError) as e:
@@ -371,7 +371,7 @@ def read_neon_fixations(path: str | Path) -> NeonFixations:
 
 
 # --- CSV ------------------------------------------------------------------------------------------
-def _read_csv(p: Path, space: str) -> GazeRecording:
+def _read_csv(p: Path, space: GazeSpace) -> GazeRecording:
     def num(s: str, lineno: int, col: str, allow_empty: bool) -> float:
         s = s.strip()
         if s == "" or s.lower() in ("nan", "na", "null", "none"):

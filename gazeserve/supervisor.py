@@ -28,7 +28,7 @@ from gazeserve import topics
 from gazeserve.bus import Bus
 from gazeserve.component import Component, ComponentConfig, Context
 from gazeserve.config import ComponentSpec, RigConfig, instantiate_config
-from gazeserve.messages import Health, Scene
+from gazeserve.messages import Health, HealthStatus, Scene
 from gazeserve.systemd import SystemdNotifier
 
 log = logging.getLogger("gazeserve.supervisor")
@@ -46,7 +46,7 @@ class ComponentRuntime:
     cls: type[Component]
     config: ComponentConfig
     lease_s: float
-    status: str = "starting"
+    status: HealthStatus = "starting"
     detail: str = ""
     restarts: int = 0
     crashes: deque[float] = field(default_factory=deque)
@@ -130,7 +130,7 @@ class Supervisor:
         }
 
     # --- per component -------------------------------------------------------------------------
-    def _set(self, rt: ComponentRuntime, status: str, detail: str = "") -> None:
+    def _set(self, rt: ComponentRuntime, status: HealthStatus, detail: str = "") -> None:
         rt.status, rt.detail = status, detail
         try:
             self.bus.publish(
@@ -138,7 +138,7 @@ class Supervisor:
                 Health(
                     t=time.monotonic(),
                     component=rt.name,
-                    status=status,  # type: ignore[arg-type]
+                    status=status,
                     detail=detail,
                     metrics={"restarts": float(rt.restarts)},
                 ),

@@ -215,6 +215,7 @@ class AngularDispersion:
         if m is not None and m[0] == x and m[1] == y:
             return m[2]
         d0, d1, d2 = self.geometry.direction(x, y, self.space)
+        # both callers build _axes first
         return [d0 * ax[0] + d1 * ax[1] + d2 * ax[2] for ax in self._axes]  # type: ignore[union-attr]
 
     def push(self, i: int, x: float, y: float) -> None:
@@ -430,6 +431,7 @@ class StreamingDetector(ABC):
             plane_x = plane_y = None
         conf = confidence if valid else 0.0
         if self.dt is None:
+            # x and y are floats here: the gate passes only finite positions, lost ones became NaN
             self._rate_buf.append((t, x, y, valid, conf, plane_x, plane_y))  # type: ignore[arg-type]
             if len(self._rate_buf) < 17:
                 return []
@@ -441,6 +443,7 @@ class StreamingDetector(ABC):
                 out += self._ingest(*s)
             self._rate_buf = []
             return out
+        # x and y are floats here (see above)
         return self._ingest(t, x, y, valid, conf, plane_x, plane_y)  # type: ignore[arg-type]
 
     def flush(self) -> list[FixationEvent]:
@@ -567,6 +570,7 @@ class StreamingDetector(ABC):
         return RunningFixation(SalvucciDispersion())
 
     def _long_enough(self, f: RunningFixation) -> bool:
+        # dt is set (by _start's callers) before a sample reaches a running fixation
         return f.n > 0 and (f.end_t - f.start_t + self.dt) >= self._min_s - 1e-9  # type: ignore[operator]
 
     def _after_add(self, f: RunningFixation, out: list[FixationEvent]) -> None:
@@ -590,6 +594,7 @@ class StreamingDetector(ABC):
             out.append(f.event("close", self._max_rate))
 
     def _too_long(self, f: RunningFixation) -> bool:
+        # dt is set before a sample reaches a running fixation (see _long_enough)
         return f.end_t - f.start_t + self.dt >= self._max_s - 1e-9  # type: ignore[operator]
 
 

@@ -84,6 +84,7 @@ def fixation_message(ev: FixationEvent, *, t: float, device: str, space: str, me
         end_t=ev.end_t,
         x=ev.x,
         y=ev.y,
+        # space is a detection space: one of GazeSpace (callers pass GazeSample.space, plane_mm or visual_deg)
         space=space,  # type: ignore[arg-type]
         dispersion=max(ev.dispersion, 0.0),
         n_samples=ev.n_samples,
