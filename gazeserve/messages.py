@@ -46,28 +46,21 @@ GazeSpace = Literal["scene_norm", "scene_px", "surface_norm", "plane_mm", "visua
 HealthStatus = Literal["starting", "ok", "degraded", "error", "failed", "stopped"]
 
 
-class Message(BaseModel):
-    """Base of every bus message: frozen, strict about unknown fields, with host time ``t`` (s)."""
+#: Every float of every message, nested ones included, must be finite: pydantic-core checks that
+#: natively (no Python validator on the hot path), and names the field in its error.
+_MESSAGE_CONFIG = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+
+class Message(BaseModel):
+    """Base of every bus message: frozen, strict about unknown fields, finite floats, with host
+    time ``t`` (s)."""
+
+    model_config = _MESSAGE_CONFIG
 
     KIND: ClassVar[str] = ""
     VERSION: ClassVar[int] = 1
 
     t: float = Field(description="host monotonic time, s")
-
-    @field_validator("t")
-    @classmethod
-    def _finite_time(cls, v: float) -> float:
-        if not math.isfinite(v):
-            raise ValueError("t must be a finite number of seconds")
-        return v
-
-
-def _finite_or_none(v: float | None, name: str) -> float | None:
-    if v is not None and not math.isfinite(v):
-        raise ValueError(f"{name} must be finite")
-    return v
 
 
 class GazeSample(Message):
@@ -93,8 +86,6 @@ class GazeSample(Message):
 
     @model_validator(mode="after")
     def _check(self) -> GazeSample:
-        for name in ("x", "y", "plane_x_mm", "plane_y_mm", "t_device", "pupil_diameter_mm"):
-            _finite_or_none(getattr(self, name), name)
         if (self.x is None) != (self.y is None):
             raise ValueError("x and y must both be given or both be None")
         return self
@@ -141,8 +132,6 @@ class Fixation(Message):
 
     @model_validator(mode="after")
     def _check(self) -> Fixation:
-        for name in ("start_t", "end_t", "x", "y", "dispersion"):
-            _finite_or_none(getattr(self, name), name)
         if self.end_t < self.start_t:
             raise ValueError("end_t must not precede start_t")
         return self
@@ -197,12 +186,6 @@ class EndEffectorPose(Message):
     tracked: bool = True
     t_device: float | None = None
 
-    @model_validator(mode="after")
-    def _check(self) -> EndEffectorPose:
-        for name in ("x_mm", "y_mm", "z_mm", "t_device"):
-            _finite_or_none(getattr(self, name), name)
-        return self
-
 
 class RobotState(Message):
     """A robot's own state: joint angles (deg), end-effector position (mm), attached or not.
@@ -223,22 +206,11 @@ class RobotState(Message):
     keypoints: dict[str, tuple[float, float]] = Field(default_factory=dict)
     fault: str | None = None
 
-    @model_validator(mode="after")
-    def _check(self) -> RobotState:
-        for name in ("ee_x_mm", "ee_y_mm", "ee_z_mm"):
-            _finite_or_none(getattr(self, name), name)
-        for q in self.joints_deg:
-            _finite_or_none(q, "joints_deg")
-        for k, xy in self.keypoints.items():
-            for v in xy:
-                _finite_or_none(v, f"keypoints[{k!r}]")
-        return self
-
 
 class Goal(BaseModel):
     """A candidate goal on the work plane (an LED, a morsel), mm."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = _MESSAGE_CONFIG
     id: str
     x_mm: float
     y_mm: float
@@ -251,7 +223,7 @@ class Goal(BaseModel):
 class AreaOfInterest(BaseModel):
     """A static, named circular area on the plane that is not a goal (a start pad, a screen), mm."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = _MESSAGE_CONFIG
     id: str
     x_mm: float
     y_mm: float
@@ -350,9 +322,6 @@ class MotionCommand(Message):
     def _check(self) -> MotionCommand:
         if self.mode in ("attach", "move") and not self.joints_deg:
             raise ValueError(f"mode {self.mode!r} needs joints_deg")
-        for a in self.joints_deg or []:
-            if not math.isfinite(a):
-                raise ValueError("joint angles must be finite")
         return self
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+from collections.abc import Callable
 
 import msgpack
 import pytest
@@ -175,13 +176,24 @@ async def test_publish_checks_the_topic_type() -> None:
 
 
 def test_poses_and_robot_state_reject_nan() -> None:
-    from gazeserve.messages import EndEffectorPose, RobotState
+    from pydantic import ValidationError
 
-    with pytest.raises(ValueError, match="x_mm must be finite"):
-        EndEffectorPose(t=0.0, source="cam", x_mm=math.nan, y_mm=0.0)
-    with pytest.raises(ValueError, match="keypoints"):
-        RobotState(
-            t=0.0, robot="r", joints_deg=[0.0, 0.0], ee_x_mm=0.0, ee_y_mm=0.0, keypoints={"elbow": (math.inf, 0)}
-        )
-    with pytest.raises(ValueError, match="joints_deg"):
-        RobotState(t=0.0, robot="r", joints_deg=[math.nan, 0.0], ee_x_mm=0.0, ee_y_mm=0.0)
+    from gazeserve.messages import EndEffectorPose, Goal, RobotState
+
+    def where(make: Callable[[], object]) -> tuple[object, ...]:
+        with pytest.raises(ValidationError) as e:
+            make()
+        (err,) = e.value.errors()
+        assert err["type"] == "finite_number", err
+        return tuple(err["loc"])
+
+    assert where(lambda: EndEffectorPose(t=0.0, source="cam", x_mm=math.nan, y_mm=0.0)) == ("x_mm",)
+    rs = {"t": 0.0, "robot": "r", "ee_x_mm": 0.0, "ee_y_mm": 0.0}
+    assert where(lambda: RobotState(**rs, joints_deg=[0.0, 0.0], keypoints={"elbow": (math.inf, 0)})) == (
+        "keypoints",
+        "elbow",
+        0,
+    )
+    assert where(lambda: RobotState(**rs, joints_deg=[math.nan, 0.0])) == ("joints_deg", 0)
+    assert where(lambda: Goal(id="g", x_mm=math.nan, y_mm=0.0)) == ("x_mm",)
+    assert where(lambda: GazeSample(t=math.inf, device="d")) == ("t",)
