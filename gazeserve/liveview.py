@@ -18,20 +18,27 @@ from gazeserve.messages import Event, GoalProbabilities, GoalQueueState, RobotSt
 
 
 class RateMeter:
-    """Messages per second over a sliding window, s."""
+    """Messages per second over a sliding window, s, from counts taken at drain times.
+
+    Each ``add(t, n)`` says ``n`` messages arrived since the previous ``add``; the rate is the
+    messages after the window's first drain over the time since it, so a drain period never
+    inflates it.
+    """
 
     def __init__(self, window_s: float = 2.0) -> None:
         self.window_s = window_s
-        self._times: deque[float] = deque()
+        self._drains: deque[tuple[float, int]] = deque()
 
     def add(self, t: float, n: int = 1) -> None:
-        for _ in range(n):
-            self._times.append(t)
+        self._drains.append((t, n))
 
     def rate(self, now: float) -> float:
-        while self._times and now - self._times[0] > self.window_s:
-            self._times.popleft()
-        return len(self._times) / self.window_s
+        while len(self._drains) > 2 and now - self._drains[1][0] > self.window_s:
+            self._drains.popleft()
+        if len(self._drains) < 2:
+            return 0.0
+        span = self._drains[-1][0] - self._drains[0][0]
+        return sum(n for _, n in list(self._drains)[1:]) / span if span > 0 else 0.0
 
 
 def bar(p: float, width: int = 30) -> str:

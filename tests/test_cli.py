@@ -64,12 +64,15 @@ def test_render_shows_bars_queue_and_rates() -> None:
     assert "gaze 120.0 Hz" in text
 
 
-def test_rate_meter_window() -> None:
+def test_rate_meter_counts_messages_between_drains() -> None:
     m = RateMeter(window_s=2.0)
-    m.add(0.0, 100)
-    m.add(1.5, 100)
-    assert m.rate(1.9) == 100.0
-    assert m.rate(3.0) == 50.0
+    assert m.rate(0.0) == 0.0
+    for i in range(1, 11):  # 30 messages every 0.25 s: 120 Hz
+        m.add(i * 0.25, 30)
+    assert m.rate(2.5) == pytest.approx(120.0)
+    m.add(3.0, 0)
+    m.add(5.0, 0)  # the stream stopped
+    assert m.rate(5.0) < 20.0
 
 
 async def test_live_view_component_draws_what_is_on_the_bus() -> None:
