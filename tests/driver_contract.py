@@ -46,7 +46,10 @@ def check_contract(
     """
     pairs = sorted(truth.items() if isinstance(truth, Mapping) else truth)
     sent_dev = [d for d, _ in pairs]
-    t_dev = [s.t_device for s in got]
+    t_dev: list[float] = []
+    for s in got:
+        assert s.t_device is not None, f"sample at host time {s.t} has no device time"
+        t_dev.append(s.t_device)
     assert all(b > a for a, b in itertools.pairwise(t_dev)), "samples out of order"
     lo = bisect.bisect_left(sent_dev, t_dev[0] - device_tolerance_s)
     hi = bisect.bisect_right(sent_dev, t_dev[-1] + device_tolerance_s)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import asyncio
 import itertools
 import time
+from collections.abc import Callable, Sequence
+from typing import Literal
 
 import msgpack
 import pytest
@@ -14,6 +16,7 @@ from gazeserve.drivers.sim_scara import SimScara, SimScaraConfig
 from gazeserve.drivers.sim_task import SimTask, SimTaskConfig
 
 from gazeserve import topics
+from gazeserve.bus import Subscription
 from gazeserve.messages import EmergencyStop, Event, MotionCommand, RobotState
 from gazeserve.sim.arm import ArmParams
 from gazeserve.sim.operator import HandParams, OperatorConfig
@@ -59,14 +62,20 @@ async def test_sim_operator_publishes_gaze_at_its_rate_and_the_joystick() -> Non
     assert 40 <= len(inputs) <= 75 and all(len(i.axes) == 2 for i in inputs)
 
 
-def _cmd(mode: str, seq: int, joints: tuple[float, float] | None = None) -> MotionCommand:
+#: MotionCommand.mode's values (messages.py spells the Literal inline).
+CommandMode = Literal["attach", "move", "hold", "detach"]
+
+
+def _cmd(mode: CommandMode, seq: int, joints: Sequence[float] | None = None) -> MotionCommand:
     t = time.monotonic()
     return MotionCommand(
         t=t, robot="sim", mode=mode, seq=seq, valid_until=t + 0.2, joints_deg=list(joints) if joints else None
     )
 
 
-async def _state_until(sub, pred, timeout: float = 3.0) -> RobotState:  # type: ignore[no-untyped-def]
+async def _state_until(
+    sub: Subscription[RobotState], pred: Callable[[RobotState], bool], timeout: float = 3.0
+) -> RobotState:
     async with asyncio.timeout(timeout):
         while True:
             st = await sub.recv()

@@ -59,7 +59,7 @@ def _run_operator(seed: int, n_steps: int = 300) -> list[tuple]:
     out = []
     for k in range(1, n_steps + 1):
         t = k * 0.01
-        samples, axes = op.step(t, ee, False, {"base": (0.0, 0.0), "elbow": (-100.0, 150.0)})
+        samples, axes = op.step(t, ee.tolist(), False, {"base": (0.0, 0.0), "elbow": (-100.0, 150.0)})
         ee = ee + np.array(axes) * 300.0 * 0.01
         out.append((tuple(s.model_dump_json() for s in samples), axes))
     return out
@@ -88,6 +88,7 @@ def test_samples_come_on_the_tracker_grid_in_surface_norm_and_plane_mm() -> None
     for s in samples:
         assert s.space == "surface_norm" and s.device == "sim"
         if s.valid:
+            assert s.x is not None and s.y is not None
             assert surf.to_plane(s.x, s.y) == pytest.approx((s.plane_x_mm, s.plane_y_mm))
     # a second call continues the grid, it does not repeat or skip samples
     assert op.step(11.005, (0.0, 200.0))[0] == []
@@ -201,7 +202,7 @@ def test_joystick_steers_toward_the_current_goal_after_a_reaction_delay() -> Non
     first_move_t = None
     for k in range(1, 600):
         t = k * 0.01
-        _, axes = op.step(t, ee)
+        _, axes = op.step(t, ee.tolist())
         if first_move_t is None and math.hypot(*axes) > 0.05:
             first_move_t = t
             assert axes[0] > 0  # toward +x, where the end LED is
@@ -215,7 +216,7 @@ def test_joystick_steers_toward_the_current_goal_after_a_reaction_delay() -> Non
 
 def _quiet_gaze(**kw: object) -> GazeParams:
     """Eyes without tracker noise, drift, calibration error, blinks or dropouts (to see the model)."""
-    base = dict(
+    base: dict[str, object] = dict(
         tracker_noise_deg=0.0,
         drift_sd_deg=0.0,
         microsaccade_deg=0.0,
@@ -226,7 +227,7 @@ def _quiet_gaze(**kw: object) -> GazeParams:
         landing_error_deg=0.0,
     )
     base.update(kw)
-    return GazeParams(**base)  # type: ignore[arg-type]
+    return GazeParams.model_validate(base)
 
 
 def test_smooth_pursuit_follows_the_moving_end_effector_with_catch_up_saccades() -> None:
@@ -293,7 +294,7 @@ def test_the_hand_pauses_mid_move_when_told_to() -> None:
     speeds = []
     for k in range(1, 800):
         t = k * 0.01
-        _, axes = op.step(t, ee)
+        _, axes = op.step(t, ee.tolist())
         ee = ee + np.array(axes) * 300.0 * 0.01
         speeds.append((t, math.hypot(*axes)))
         if op.done:

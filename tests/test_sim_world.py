@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import pytest
 from gazeserve.drivers.scara_kinematics import DEFAULT_GEOMETRY, forward, inverse
@@ -12,8 +13,11 @@ from gazeserve.sim.arm import ArmModel, ArmParams
 from gazeserve.sim.tasks import LED_LAYOUT_MM, HarmonicTask, LedTask
 from gazeserve.sim.world import SimWorld, WorldConfig
 
+#: MotionCommand.mode's values (messages.py spells the Literal inline).
+CommandMode = Literal["attach", "move", "hold", "detach"]
 
-def _cmd(mode: str, t: float, joints: tuple[float, float] | None = None, seq: int = 0) -> MotionCommand:
+
+def _cmd(mode: CommandMode, t: float, joints: tuple[float, float] | None = None, seq: int = 0) -> MotionCommand:
     return MotionCommand(
         t=t, robot="sim", mode=mode, seq=seq, valid_until=t + 0.2, joints_deg=list(joints) if joints else None
     )
@@ -172,6 +176,7 @@ def test_unassisted_led_trial_completes_visiting_every_lit_led() -> None:
     order = st.visited_order
     assert order[0] == "start" and order[-1] == "end" and sorted(order[1:-1]) == sorted(lit)
     assert [m.goal for m in st.moves] == order[1:]
+    assert st.completion_time_s is not None
     assert 6.0 <= st.completion_time_s <= 16.0  # thesis: ~10 s
     assert n == pytest.approx(120 * obs.t, abs=2)  # 120 Hz gaze
     assert st.goal_fixations and all(g.goal in {x.id for x in obs.scene.goals} for g in st.goal_fixations)

@@ -6,6 +6,7 @@ import asyncio
 import math
 import time
 from collections.abc import Callable
+from typing import Any
 
 import msgpack
 import pytest
@@ -149,6 +150,10 @@ async def test_liveliness_token_visible_to_other_session() -> None:
     from gazeserve.testing import free_port
     from gazeserve.zenoh_config import build_zenoh_config, client_settings
 
+    def _reply_key(r: zenoh.Reply) -> str:
+        assert r.ok is not None, f"liveliness query answered with an error: {r.err}"
+        return str(r.ok.key_expr)
+
     port = free_port()
     async with loopback_bus(port=port) as bus:
         bus.declare_alive("comp-a")
@@ -156,13 +161,13 @@ async def test_liveliness_token_visible_to_other_session() -> None:
         try:
             await asyncio.sleep(0.2)
             replies = await asyncio.to_thread(
-                lambda: [str(r.ok.key_expr) for r in other.liveliness().get("gazeserve/test/alive/**", timeout=1.0)]
+                lambda: [_reply_key(r) for r in other.liveliness().get("gazeserve/test/alive/**", timeout=1.0)]
             )
             assert replies == ["gazeserve/test/alive/comp-a"]
             bus.revoke_alive("comp-a")
             await asyncio.sleep(0.2)
             replies = await asyncio.to_thread(
-                lambda: [str(r.ok.key_expr) for r in other.liveliness().get("gazeserve/test/alive/**", timeout=1.0)]
+                lambda: [_reply_key(r) for r in other.liveliness().get("gazeserve/test/alive/**", timeout=1.0)]
             )
             assert replies == []
         finally:
@@ -172,7 +177,7 @@ async def test_liveliness_token_visible_to_other_session() -> None:
 async def test_publish_checks_the_topic_type() -> None:
     async with loopback_bus() as bus:
         with pytest.raises(TypeError, match="carries GazeSample"):
-            bus.publish(topics.gaze("x"), Event(t=0.0, source="s", name="n"))  # type: ignore[arg-type]
+            bus.publish(topics.gaze("x"), Event(t=0.0, source="s", name="n"))  # type: ignore[misc]  # the wrong type on purpose
 
 
 def test_poses_and_robot_state_reject_nan() -> None:
@@ -188,7 +193,7 @@ def test_poses_and_robot_state_reject_nan() -> None:
         return tuple(err["loc"])
 
     assert where(lambda: EndEffectorPose(t=0.0, source="cam", x_mm=math.nan, y_mm=0.0)) == ("x_mm",)
-    rs = {"t": 0.0, "robot": "r", "ee_x_mm": 0.0, "ee_y_mm": 0.0}
+    rs: dict[str, Any] = {"t": 0.0, "robot": "r", "ee_x_mm": 0.0, "ee_y_mm": 0.0}
     assert where(lambda: RobotState(**rs, joints_deg=[0.0, 0.0], keypoints={"elbow": (math.inf, 0)})) == (
         "keypoints",
         "elbow",
