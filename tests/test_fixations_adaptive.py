@@ -198,7 +198,7 @@ def test_ibmm_fallback_follows_the_noise_until_fitted() -> None:
     fx = closed(stream(det, t, x, y))
     assert not det.mixture.fitted_
     assert fixed == [] and len(fx) >= 5
-    assert det._fallback == pytest.approx(5.0 * det.noise.sigma)  # type: ignore[union-attr]
+    assert det._fallback == pytest.approx(5.0 * det.noise.sigma)
 
 
 def test_noise_estimate_survives_a_stream_pause() -> None:
@@ -210,4 +210,4 @@ def test_noise_estimate_survives_a_stream_pause() -> None:
     comp._flush_all()  # as after close_after_s without gaze
     after = comp.detectors["core"]
     assert after is not before and after.noise_sigma == before.noise_sigma
-    assert isinstance(after, IVTDetector) and after.scale == before.scale > 1.0  # type: ignore[attr-defined]
+    assert isinstance(after, IVTDetector) and after.scale == before.scale > 1.0

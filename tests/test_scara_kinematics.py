@@ -9,6 +9,7 @@ import pytest
 from gazeserve.drivers.scara_kinematics import (
     DEFAULT_GEOMETRY,
     LED_SURFACE_MM,
+    Elbow,
     ScaraGeometry,
     UnreachableError,
     forward,
@@ -37,9 +38,9 @@ def test_whole_led_surface_reachable_within_limits_by_default() -> None:
 
 
 @pytest.mark.parametrize("elbow", ["left", "right"])
-def test_round_trip_both_elbows(elbow: str) -> None:
+def test_round_trip_both_elbows(elbow: Elbow) -> None:
     for x, y in [*_surface_grid(5), (350.0, -50.0), (-10.0, 5.0)]:
-        servo = inverse(WIDE, x, y, elbow)  # type: ignore[arg-type]
+        servo = inverse(WIDE, x, y, elbow)
         fx, fy = forward(WIDE, servo)
         assert math.hypot(fx - x, fy - y) < 1e-6
 

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 from gazeserve.drivers.marker_tracker import MarkerTracker, MarkerTrackerConfig
-from gazeserve.drivers.marker_vision import MarkerVisionConfig, find_colour_marker
+from gazeserve.drivers.marker_vision import MarkerObservation, MarkerVisionConfig, find_colour_marker
 from gazeserve.drivers.sim_camera import FrameRenderer, SimCamera, SimCameraConfig, encode_part, stream_url
 
 from gazeserve import topics
@@ -40,6 +40,7 @@ def test_rendered_jpeg_shows_the_marker_only_when_asked() -> None:
 
     def green_px(jpeg: bytes) -> int:
         img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+        assert img is not None, "the rendered JPEG does not decode"
         assert img.shape == (240, 320, 3)
         hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
         return int(cv2.countNonZero(cv2.inRange(hsv, cfg.hsv_low, cfg.hsv_high)))
@@ -187,13 +188,13 @@ async def test_a_slow_tracker_processes_the_newest_frame_not_a_backlog() -> None
     )
     process = tracker.vision.process
 
-    def slow(frame, t):  # type: ignore[no-untyped-def]
+    def slow(frame: np.ndarray, t: float) -> MarkerObservation:
         import time as _time
 
         _time.sleep(0.08)
         return process(frame, t)
 
-    tracker.vision.process = slow  # type: ignore[method-assign]
+    tracker.vision.process = slow
     async with loopback_bus() as bus:
         poses = bus.subscribe(topics.end_effector("camera"), maxsize=64)
         arm = asyncio.create_task(_arm(bus, pos))
