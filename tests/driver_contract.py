@@ -34,6 +34,24 @@ async def wait_health(sub: Subscription[Health], pred: Callable[[Health], bool],
                 return h
 
 
+def device_times(samples: Iterable[GazeSample]) -> list[float]:
+    """The device time of each sample (s); every one must carry one."""
+    out = []
+    for s in samples:
+        assert s.t_device is not None, f"sample at host time {s.t} has no device time"
+        out.append(s.t_device)
+    return out
+
+
+def positions(samples: Iterable[GazeSample]) -> list[tuple[float, float]]:
+    """The (x, y) of each sample, in its space's units; every one must carry a position."""
+    out = []
+    for s in samples:
+        assert s.x is not None and s.y is not None, f"sample at host time {s.t} has no position"
+        out.append((s.x, s.y))
+    return out
+
+
 def check_contract(
     got: list[GazeSample],
     truth: Mapping[float, float] | Iterable[tuple[float, float]],
@@ -46,10 +64,7 @@ def check_contract(
     """
     pairs = sorted(truth.items() if isinstance(truth, Mapping) else truth)
     sent_dev = [d for d, _ in pairs]
-    t_dev: list[float] = []
-    for s in got:
-        assert s.t_device is not None, f"sample at host time {s.t} has no device time"
-        t_dev.append(s.t_device)
+    t_dev = device_times(got)
     assert all(b > a for a, b in itertools.pairwise(t_dev)), "samples out of order"
     lo = bisect.bisect_left(sent_dev, t_dev[0] - device_tolerance_s)
     hi = bisect.bisect_right(sent_dev, t_dev[-1] + device_tolerance_s)

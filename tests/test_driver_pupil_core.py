@@ -78,6 +78,7 @@ async def test_surface_gaze_goes_to_the_plane(neon_datums: list[PupilDatum]) -> 
             got = await collect(sub, 100, timeout=6)
     assert all(s.space == "surface_norm" and s.plane_x_mm is not None for s in got)
     for s in got:
+        assert s.x is not None and s.y is not None
         # The default surface is the thesis LED surface: X = (0.5 − Xn)·404, Y = 43 + (1 − Yn)·280 mm.
         assert (s.plane_x_mm, s.plane_y_mm) == pytest.approx(((0.5 - s.x) * 404.0, 43.0 + (1.0 - s.y) * 280.0))
     check_contract(got, fake.truth)
@@ -94,8 +95,12 @@ async def test_fixations_on_a_surface_get_plane_positions(neon_datums: list[Pupi
                     pass
     gaze = [s for s in sub.drain_nowait() if f.start_t - 1e-6 <= s.t <= f.end_t + 1e-6]
     assert gaze and f.plane_x_mm is not None
-    assert f.plane_x_mm == pytest.approx(sum(s.plane_x_mm for s in gaze) / len(gaze), abs=1e-6)
-    assert f.plane_y_mm == pytest.approx(sum(s.plane_y_mm for s in gaze) / len(gaze), abs=1e-6)
+    plane: list[tuple[float, float]] = []
+    for s in gaze:
+        assert s.plane_x_mm is not None and s.plane_y_mm is not None, f"gaze at {s.t} has no plane position"
+        plane.append((s.plane_x_mm, s.plane_y_mm))
+    assert f.plane_x_mm == pytest.approx(sum(x for x, _ in plane) / len(gaze), abs=1e-6)
+    assert f.plane_y_mm == pytest.approx(sum(y for _, y in plane) / len(gaze), abs=1e-6)
 
 
 async def test_fake_killed_and_restarted_driver_reconnects(neon_datums: list[PupilDatum]) -> None:
@@ -131,7 +136,7 @@ async def test_blinks_become_events(neon_datums: list[PupilDatum]) -> None:
     async with fake, loopback_bus() as bus:
         events = bus.subscribe(topics.event(), maxsize=4096)
         async with running(driver_for(fake, blinks=True, fixations=False), bus, "eyes"):
-            kinds = []
+            kinds: list[str] = []
             async with asyncio.timeout(8):
                 while len(kinds) < 2:
                     ev = await events.recv()

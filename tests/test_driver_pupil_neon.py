@@ -44,6 +44,7 @@ async def test_gaze_in_host_time_without_loss_at_200hz(neon_rec: NeonRecording) 
     check_neon(got, fake)
     assert all(s.space == "scene_px" for s in got)
     first_valid = next(s for s in got if s.valid)
+    assert first_valid.x is not None and first_valid.y is not None
     assert 0 < first_valid.x < 1600 and 0 < first_valid.y < 1200
     assert h.status == "ok" and 190 < h.metrics["rate_hz"] < 210
     # host − phone clock, as the fake knows it

@@ -10,10 +10,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from driver_contract import device_times, positions
 from gazeserve.drivers.replay import Replay, ReplayConfig, ReplaySchedule
 
 from gazeserve import topics
-from gazeserve.messages import GazeSample
+from gazeserve.messages import Fixation, GazeSample
 from gazeserve.recordings import read_gaze_recording
 from gazeserve.testing import collect, free_port, loopback_bus, running
 
@@ -45,6 +46,7 @@ async def test_replay_publishes_the_recording_as_if_live(shared_data: Path) -> N
             got = await collect(sub, 300, timeout=10)
     assert [s.t_device for s in got] == pytest.approx(list(rec.t[:300]))
     for a, b in itertools.pairwise(got):
+        assert a.t_device is not None and b.t_device is not None
         assert b.t - a.t == pytest.approx((b.t_device - a.t_device) / 4.0, abs=1e-9)
     for s, x in zip(got, rec.x[:300], strict=True):
         assert s.valid == math.isfinite(x)
@@ -97,7 +99,7 @@ async def test_cli_replays_onto_a_bus_it_connects_to(shared_data: Path) -> None:
     )
     assert res.returncode == 0, res.stderr
     assert all(isinstance(s, GazeSample) and s.device == "cli" for s in got)
-    assert all(b.t_device > a.t_device for a, b in itertools.pairwise(got))
+    assert all(b > a for a, b in itertools.pairwise(device_times(got)))
 
 
 def test_cli_rejects_a_missing_recording(tmp_path: Path) -> None:
@@ -109,7 +111,7 @@ async def test_cli_through_the_tobii_fake_and_driver(shared_data: Path) -> None:
     got, res = await cli_onto_bus("tobii", 120, str(tobii(shared_data)), "--through-fake", "tobii", "--duration", "2")
     assert res.returncode == 0, res.stderr
     assert "through the tobii fake" in res.stderr
-    t_dev = [s.t_device for s in got]
+    t_dev = device_times(got)
     assert all(b > a for a, b in itertools.pairwise(t_dev))
     # 100 Hz device time, no gaps: consecutive samples are one recording interval apart.
     assert max(b - a for a, b in itertools.pairwise(t_dev)) < 0.02
@@ -135,7 +137,7 @@ async def test_end_to_end_glasses3_sample_through_fake_into_fixation_pipeline(sh
                     "--duration", "1.5", "--connect", f"tcp/127.0.0.1:{port}",
                 )
             )  # fmt: skip
-            closed = []
+            closed: list[Fixation] = []
             async with asyncio.timeout(20):
                 while len(closed) < 2:
                     f = await fixations.recv()
@@ -150,5 +152,6 @@ async def test_end_to_end_glasses3_sample_through_fake_into_fixation_pipeline(sh
         # The fixation is made of the samples the driver published: same host times, same centroid.
         inside = [s for s in samples if f.start_t <= s.t <= f.end_t and s.valid]
         assert len(inside) == f.n_samples
-        assert sum(s.x for s in inside) / len(inside) == pytest.approx(f.x, abs=1e-3)
-        assert sum(s.y for s in inside) / len(inside) == pytest.approx(f.y, abs=1e-3)
+        xy = positions(inside)
+        assert sum(x for x, _ in xy) / len(xy) == pytest.approx(f.x, abs=1e-3)
+        assert sum(y for _, y in xy) / len(xy) == pytest.approx(f.y, abs=1e-3)
