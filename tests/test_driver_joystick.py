@@ -36,7 +36,7 @@ pytestmark = pytest.mark.timeout(30)
 
 
 def driver_for(fake: JoystickFake, **kw: object) -> Joystick:
-    cfg = dict(reconnect_initial_s=0.02, reconnect_max_s=0.1, health_period_s=0.1, rate_hz=100.0)
+    cfg: dict[str, object] = dict(reconnect_initial_s=0.02, reconnect_max_s=0.1, health_period_s=0.1, rate_hz=100.0)
     cfg.update(kw)
     return Joystick(JoystickConfig(path=str(fake.path), device="stick", **cfg))
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from typing import Literal
 
 import pytest
 from gazeserve.pipelines.goals.aggregate import AggregateGoalModel
@@ -34,7 +35,9 @@ SCENE = Scene(
 )
 
 
-def labeled(i: int, goal: str | None, status: str = "closed", dur_s: float = 0.6) -> LabeledFixation:
+def labeled(
+    i: int, goal: str | None, status: Literal["open", "closed"] = "closed", dur_s: float = 0.6
+) -> LabeledFixation:
     f = Fixation(t=1.0 + i, device="sim", id=i, status=status, start_t=float(i), end_t=i + dur_s, x=0.5, y=0.5)
     group = f"goal:{goal}" if goal else "tool"
     return LabeledFixation(t=1.0 + i, fixation=f, label=goal or "tool", group=group, goal=goal)

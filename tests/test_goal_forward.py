@@ -9,14 +9,14 @@ from gazeserve.pipelines.goals.labels import expand, repeats
 from hmmlearn.hmm import CategoricalHMM
 
 
-def _random_hmm(rng: np.random.Generator, n: int, f: int):
+def _random_hmm(rng: np.random.Generator, n: int, f: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     pi = rng.dirichlet(np.ones(n))
     a = rng.dirichlet(np.ones(n) * 0.5, size=n)
     b = floor_emissions(rng.dirichlet(np.ones(f) * 0.3, size=n))
     return pi, a, b
 
 
-def _hmmlearn(pi, a, b, implementation: str) -> CategoricalHMM:
+def _hmmlearn(pi: np.ndarray, a: np.ndarray, b: np.ndarray, implementation: str) -> CategoricalHMM:
     m = CategoricalHMM(n_components=len(pi), n_features=b.shape[1], implementation=implementation)
     m.startprob_, m.transmat_, m.emissionprob_ = pi, a, b
     return m

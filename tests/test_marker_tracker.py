@@ -20,6 +20,7 @@ from gazeserve.drivers.marker_vision import (
 )
 
 from gazeserve import topics
+from gazeserve.messages import EndEffectorPose
 from gazeserve.testing import loopback_bus, running
 
 GRID = [(x, y) for x in (-190.0, -60.0, 60.0, 190.0) for y in (50.0, 180.0, 315.0)]
@@ -135,7 +136,7 @@ async def test_component_publishes_poses_from_an_image_sequence(tmp_path) -> Non
     async with loopback_bus() as bus:
         poses = bus.subscribe(topics.end_effector("cam"))
         async with running(MarkerTracker(cfg), bus, "tracker"):
-            got = []
+            got: list[EndEffectorPose] = []
             async with asyncio.timeout(5.0):
                 while len(got) < len(path) + 1:
                     got.append(await poses.recv())

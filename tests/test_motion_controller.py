@@ -70,6 +70,7 @@ def test_attach_at_current_pose_without_jump_then_reach_goal() -> None:
     core.on_queue(GoalQueueState(t=0, current="a"))
     cmds = w.step(1)
     assert [c.mode for c in cmds] == ["attach"]
+    assert cmds[0].joints_deg is not None
     assert tuple(cmds[0].joints_deg) == pytest.approx(inverse(DEFAULT_GEOMETRY, 10.0, 160.0))
     w.step(300)
     assert math.dist(w.ee, (150.0, 100.0)) < 0.1
@@ -88,7 +89,11 @@ def test_profile_is_velocity_and_acceleration_limited_across_a_goal_switch() -> 
     w.step(40)
     core.on_queue(GoalQueueState(t=w.t, current="b"))  # switch mid-move
     w.step(400)
-    pts = [(c.x_mm, c.y_mm) for c in w.cmds if c.x_mm is not None]
+    pts: list[tuple[float, float]] = []
+    for c in w.cmds:
+        if c.x_mm is not None:
+            assert c.y_mm is not None, f"command {c.seq} has x_mm but no y_mm"
+            pts.append((c.x_mm, c.y_mm))
     vel = [((x1 - x0) / DT, (y1 - y0) / DT) for (x0, y0), (x1, y1) in itertools.pairwise(pts)]
     speeds = [math.hypot(*v) for v in vel]
     accels = [math.dist(v1, v0) / DT for v0, v1 in itertools.pairwise(vel)]
@@ -221,6 +226,7 @@ async def test_component_on_bus_gaze_stops_then_estop() -> None:
                 async with asyncio.timeout(3.0):
                     first = await cmds.recv()
                     assert first.mode == "attach"
+                    assert first.joints_deg is not None
                     assert tuple(first.joints_deg) == pytest.approx(inverse(DEFAULT_GEOMETRY, 0.0, 150.0))
                     assert (await cmds.recv()).mode == "move"
                 feeding["gaze"] = False

@@ -37,7 +37,7 @@ async def supervised(bus: Bus, components: list[dict[str, Any]], **sup: Any) -> 
 
 
 async def events_named(sub: Any, name: str, n: int = 1, timeout: float = 5.0) -> list[Any]:
-    out = []
+    out: list[Any] = []
     async with asyncio.timeout(timeout):
         while len(out) < n:
             e = await sub.recv()
