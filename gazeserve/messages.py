@@ -29,6 +29,7 @@ __all__ = [
     "LabeledFixation",
     "Message",
     "MotionCommand",
+    "MotionMode",
     "OperatorInput",
     "RobotState",
     "Scene",
@@ -44,6 +45,9 @@ GazeSpace = Literal["scene_norm", "scene_px", "surface_norm", "plane_mm", "visua
 
 #: a component's state, as :class:`Health` reports it
 HealthStatus = Literal["starting", "ok", "degraded", "error", "failed", "stopped"]
+
+#: what a :class:`MotionCommand` asks of a motion driver
+MotionMode = Literal["attach", "move", "hold", "detach"]
 
 
 #: Every float of every message, nested ones included, must be finite: pydantic-core checks that
@@ -308,7 +312,7 @@ class MotionCommand(Message):
 
     KIND: ClassVar[str] = "motion_command"
     robot: str
-    mode: Literal["attach", "move", "hold", "detach"]
+    mode: MotionMode
     seq: int = Field(ge=0)
     valid_until: float = Field(description="host time after which the command must be ignored, s")
     joints_deg: list[float] | None = None

@@ -45,6 +45,7 @@ from gazeserve.messages import (
     GoalProbabilities,
     GoalQueueState,
     MotionCommand,
+    MotionMode,
     RobotState,
     Scene,
 )
@@ -193,9 +194,7 @@ class MotionControllerCore:
     def _event(self, name: str, detail: str, data: dict[str, object]) -> None:
         self.events.append(ControllerEvent(name, detail, data))
 
-    def _cmd(
-        self, now: float, mode: Literal["attach", "move", "hold", "detach"], joints: tuple[float, float] | None = None
-    ) -> MotionCommand:
+    def _cmd(self, now: float, mode: MotionMode, joints: tuple[float, float] | None = None) -> MotionCommand:
         self.seq += 1
         sp = self.setpoint
         return MotionCommand(

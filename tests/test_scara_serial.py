@@ -6,7 +6,6 @@ import asyncio
 import itertools
 import time
 from collections.abc import Callable
-from typing import Literal
 
 import pytest
 import serial
@@ -15,12 +14,11 @@ from gazeserve.drivers.scara_protocol import BOARD_VERBS, FrameParser, encode
 from gazeserve.drivers.scara_serial import ScaraSerial, ScaraSerialConfig
 
 from gazeserve import topics
-from gazeserve.messages import EmergencyStop, MotionCommand
+from gazeserve.messages import EmergencyStop, MotionCommand, MotionMode
 from gazeserve.testing import loopback_bus, running
 
 ROBOT = "arm"
 #: MotionCommand.mode's values (messages.py spells the Literal inline).
-CommandMode = Literal["attach", "move", "hold", "detach"]
 
 
 async def until(pred: Callable[[], bool], timeout: float = 3.0, what: str = "condition") -> None:
@@ -38,7 +36,7 @@ class Commander:
         self.bus = bus
         self.seq = 0
 
-    def send(self, mode: CommandMode, joints: list[float] | None = None, ttl: float = 0.2) -> None:
+    def send(self, mode: MotionMode, joints: list[float] | None = None, ttl: float = 0.2) -> None:
         self.seq += 1
         now = time.monotonic()
         cmd = MotionCommand(t=now, robot=ROBOT, mode=mode, seq=self.seq, valid_until=now + ttl, joints_deg=joints)

@@ -6,7 +6,6 @@ import asyncio
 import itertools
 import time
 from collections.abc import Callable, Sequence
-from typing import Literal
 
 import msgpack
 import pytest
@@ -17,7 +16,7 @@ from gazeserve.drivers.sim_task import SimTask, SimTaskConfig
 
 from gazeserve import topics
 from gazeserve.bus import Subscription
-from gazeserve.messages import EmergencyStop, Event, MotionCommand, RobotState
+from gazeserve.messages import EmergencyStop, Event, MotionCommand, MotionMode, RobotState
 from gazeserve.sim.arm import ArmParams
 from gazeserve.sim.operator import HandParams, OperatorConfig
 from gazeserve.testing import collect, loopback_bus, running
@@ -63,10 +62,9 @@ async def test_sim_operator_publishes_gaze_at_its_rate_and_the_joystick() -> Non
 
 
 #: MotionCommand.mode's values (messages.py spells the Literal inline).
-CommandMode = Literal["attach", "move", "hold", "detach"]
 
 
-def _cmd(mode: CommandMode, seq: int, joints: Sequence[float] | None = None) -> MotionCommand:
+def _cmd(mode: MotionMode, seq: int, joints: Sequence[float] | None = None) -> MotionCommand:
     t = time.monotonic()
     return MotionCommand(
         t=t, robot="sim", mode=mode, seq=seq, valid_until=t + 0.2, joints_deg=list(joints) if joints else None

@@ -3,21 +3,19 @@
 from __future__ import annotations
 
 import math
-from typing import Literal
 
 import pytest
 from gazeserve.drivers.scara_kinematics import DEFAULT_GEOMETRY, forward, inverse
 
-from gazeserve.messages import MotionCommand
+from gazeserve.messages import MotionCommand, MotionMode
 from gazeserve.sim.arm import ArmModel, ArmParams
 from gazeserve.sim.tasks import LED_LAYOUT_MM, HarmonicTask, LedTask
 from gazeserve.sim.world import SimWorld, WorldConfig
 
 #: MotionCommand.mode's values (messages.py spells the Literal inline).
-CommandMode = Literal["attach", "move", "hold", "detach"]
 
 
-def _cmd(mode: CommandMode, t: float, joints: tuple[float, float] | None = None, seq: int = 0) -> MotionCommand:
+def _cmd(mode: MotionMode, t: float, joints: tuple[float, float] | None = None, seq: int = 0) -> MotionCommand:
     return MotionCommand(
         t=t, robot="sim", mode=mode, seq=seq, valid_until=t + 0.2, joints_deg=list(joints) if joints else None
     )
