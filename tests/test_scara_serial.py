@@ -14,6 +14,7 @@ from gazeserve.drivers.scara_protocol import BOARD_VERBS, FrameParser, encode
 from gazeserve.drivers.scara_serial import ScaraSerial, ScaraSerialConfig
 
 from gazeserve import topics
+from gazeserve.bus import Bus
 from gazeserve.messages import EmergencyStop, MotionCommand, MotionMode
 from gazeserve.testing import loopback_bus, running
 
@@ -55,15 +56,21 @@ def _cfg(mcu: FakeScaraMcu, **kw) -> ScaraSerialConfig:
     return ScaraSerialConfig(robot=ROBOT, port=mcu.url, reconnect_initial_s=0.05, reconnect_max_s=0.2, **kw)
 
 
+async def connect_and_attach(bus: Bus, drv: ScaraSerial, mcu: FakeScaraMcu, angles: list[float]) -> Commander:
+    """Wait for the driver's link, attach at ``angles`` and wait until the board holds them."""
+    await until(lambda: drv.connected, what="connect")
+    c = Commander(bus)
+    c.send("attach", angles)
+    await until(lambda: mcu.attached, what="attach")
+    return c
+
+
 async def test_attach_move_detach_and_state() -> None:
     async with FakeScaraMcu() as mcu, loopback_bus() as bus:
         states = bus.subscribe(topics.robot_state(ROBOT))
         drv = ScaraSerial(_cfg(mcu))
         async with running(drv, bus, "scara"):
-            await until(lambda: drv.connected, what="connect")
-            c = Commander(bus)
-            c.send("attach", [100.0, 90.0])
-            await until(lambda: mcu.attached, what="attach")
+            c = await connect_and_attach(bus, drv, mcu, [100.0, 90.0])
             assert mcu.angles == [100.0, 90.0]
             end = await c.stream_moves([100.0, 90.0], 0.5, 20)
             await until(lambda: mcu.angles == pytest.approx(end, abs=0.06), what="move to the last target")
@@ -109,10 +116,7 @@ async def test_driver_deadman_detaches_when_commands_stop() -> None:
     async with FakeScaraMcu() as mcu, loopback_bus() as bus:
         drv = ScaraSerial(_cfg(mcu, deadman_s=0.15))
         async with running(drv, bus, "scara"):
-            await until(lambda: drv.connected, what="connect")
-            c = Commander(bus)
-            c.send("attach", [80.0, 80.0])
-            await until(lambda: mcu.attached, what="attach")
+            await connect_and_attach(bus, drv, mcu, [80.0, 80.0])
             await until(lambda: not mcu.attached, what="deadman detach")
             assert drv.counters["deadman"] == 1
             assert mcu.frames("D")[-1].t > mcu.frames("A")[-1].t
@@ -139,10 +143,7 @@ async def test_unplug_mid_move_reconnects_and_waits_for_attach() -> None:
         health = bus.subscribe(topics.health("scara"))
         drv = ScaraSerial(_cfg(mcu))
         async with running(drv, bus, "scara"):
-            await until(lambda: drv.connected, what="connect")
-            c = Commander(bus)
-            c.send("attach", [90.0, 90.0])
-            await until(lambda: mcu.attached, what="attach")
+            c = await connect_and_attach(bus, drv, mcu, [90.0, 90.0])
             mover = asyncio.create_task(c.stream_moves([90.0, 90.0], 0.2, 40))
             await asyncio.sleep(0.3)
             mcu.drop_connection()  # pulled mid-move
@@ -177,10 +178,7 @@ async def test_estop_detaches_and_blocks_attach() -> None:
     async with FakeScaraMcu() as mcu, loopback_bus() as bus:
         drv = ScaraSerial(_cfg(mcu))
         async with running(drv, bus, "scara"):
-            await until(lambda: drv.connected, what="connect")
-            c = Commander(bus)
-            c.send("attach", [90.0, 90.0])
-            await until(lambda: mcu.attached, what="attach")
+            c = await connect_and_attach(bus, drv, mcu, [90.0, 90.0])
             bus.publish(topics.emergency_stop(), EmergencyStop(t=time.monotonic(), source="test"))
             await until(lambda: not mcu.attached, what="e-stop detach")
             n_attach = len(mcu.frames("A"))
